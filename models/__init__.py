@@ -1,0 +1,1 @@
+"""Robot models: parameter files, the compliant SCARA dynamics and their simulation."""

@@ -1,0 +1,126 @@
+"""The robot's parameter file (Appendix A.2): reading, unit conversion and physical checks."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from models.errors import InputError
+from models.parameters import check_keys, positive, quantity, read_yaml
+
+DEFAULT_ROBOT = Path(__file__).with_name("ibm7545.yaml")
+
+_LINKS = {
+    "m1": "mass", "m2": "mass", "m3": "mass",
+    "a1": "length", "a2": "length", "a1_star": "length", "a2_star": "length",
+    "I1": "inertia", "I2": "inertia", "I3": "inertia",
+}
+_SI_UNIT = {"mass": "kg", "length": "m", "inertia": "kg m^2"}
+
+
+@dataclass(frozen=True)
+class RobotParameters:
+    """A three-joint compliant SCARA (Fig. 5), SI units."""
+
+    name: str
+    m1: float
+    m2: float
+    m3: float
+    a1: float
+    a2: float
+    a1_star: float
+    a2_star: float
+    I1: float
+    I2: float
+    I3: float
+    k: tuple[float, float, float]
+    c: tuple[float, float, float]
+    theta0: tuple[float, float, float]
+    v_max: float
+    a_max: float
+    sources: tuple[tuple[str, str], ...] = ()
+
+    def replace(self, **changes: float) -> RobotParameters:
+        """A copy with some parameters changed, checked like a file would be."""
+        data = {**asdict(self), **changes}
+        robot = RobotParameters(**data)
+        check_robot(robot)
+        return robot
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d.pop("sources")
+        return {key: (list(v) if isinstance(v, tuple) else v) for key, v in d.items()}
+
+
+def load_robot(path: str | Path = DEFAULT_ROBOT) -> RobotParameters:
+    """Read and check a robot file; every problem is a one-line InputError."""
+    data = read_yaml(path, "robot")
+    check_keys(data, {"name", "links", "joints", "configuration", "z_axis"}, set(), "robot")
+    for section in ("links", "joints", "configuration", "z_axis"):
+        if not isinstance(data[section], dict):
+            raise InputError(f"robot.{section}: expected a mapping, got {data[section]!r}")
+    check_keys(data["links"], set(_LINKS), set(), "robot.links")
+    check_keys(data["joints"], {"k"}, {"c"}, "robot.joints")
+    check_keys(data["configuration"], {"theta0"}, set(), "robot.configuration")
+    check_keys(data["z_axis"], {"v_max", "a_max"}, set(), "robot.z_axis")
+
+    values = {name: quantity(data["links"][name], kind, f"robot.links.{name}")
+              for name, kind in _LINKS.items()}
+    joints = data["joints"]
+    k = quantity(joints["k"], "stiffness", "robot.joints.k", size=3)
+    c = (quantity(joints["c"], "damping", "robot.joints.c", size=3)
+         if "c" in joints else np.zeros(3))
+    theta0 = quantity(data["configuration"]["theta0"], "angle", "robot.configuration.theta0", 3)
+    zaxis = data["z_axis"]
+    sources = [(f"links.{n}", data["links"][n]["source"]) for n in _LINKS]
+    sources += [("joints.k", joints["k"]["source"]),
+                ("configuration.theta0", data["configuration"]["theta0"]["source"]),
+                ("z_axis.v_max", zaxis["v_max"]["source"]),
+                ("z_axis.a_max", zaxis["a_max"]["source"])]
+    robot = RobotParameters(
+        name=str(data["name"]), **values,
+        k=tuple(float(v) for v in k), c=tuple(float(v) for v in c),
+        theta0=tuple(float(v) for v in theta0),
+        v_max=quantity(zaxis["v_max"], "speed", "robot.z_axis.v_max"),
+        a_max=quantity(zaxis["a_max"], "acceleration", "robot.z_axis.a_max"),
+        sources=tuple(sources),
+    )
+    check_robot(robot)
+    return robot
+
+
+def check_robot(robot: RobotParameters) -> None:
+    """Physical checks: positive masses, lengths and stiffness; M(θ) positive definite; θ0 regular."""
+    for name, kind in _LINKS.items():
+        value = getattr(robot, name)
+        where = f"robot.links.{name}"
+        if name.startswith("I") or name.endswith("_star"):
+            if value < 0.0:
+                raise InputError(f"{where}: must not be negative, got {value:g} {_SI_UNIT[kind]}")
+        else:
+            positive(value, where, unit=_SI_UNIT[kind])
+    for i, ki in enumerate(robot.k):
+        positive(ki, f"robot.joints.k[{i}]", unit="N m/rad")
+    for i, ci in enumerate(robot.c):
+        if ci < 0.0:
+            raise InputError(f"robot.joints.c[{i}]: must not be negative, got {ci:g} N m s/rad")
+    positive(robot.v_max, "robot.z_axis.v_max", unit="m/s")
+    positive(robot.a_max, "robot.z_axis.a_max", unit="m/s^2")
+
+    # M depends on θ2 only; check its smallest eigenvalue all round the joint.
+    from models.scara import mass_matrix_numeric  # local: scara imports this module
+
+    worst = min(np.linalg.eigvalsh(mass_matrix_numeric(robot, q2))[0]
+                for q2 in np.linspace(0.0, 2.0 * np.pi, 73))
+    if worst <= 1e-12:
+        name = "I3" if robot.I3 <= 0.0 else "I1"
+        raise InputError(f"robot.links.{name}: {getattr(robot, name):g} kg m^2 makes M(θ) not "
+                         f"positive definite (smallest eigenvalue {worst:.3g})")
+
+    s2 = np.sin(robot.theta0[1])
+    if abs(s2) < 1e-3:
+        raise InputError(f"robot.configuration.theta0[1]: {np.degrees(robot.theta0[1]):g} deg is "
+                         "a singular configuration (arm stretched or folded, sin θ2 = 0)")

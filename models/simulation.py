@@ -1,0 +1,142 @@
+"""Responses of the compliant robot to contact loads given in {H} (Section 3.1).
+
+CasADi's CVODES (BDF, Newton, tolerances 1e-11 relative on states scaled to order one)
+integrates the equations of motion; the paper used a 5th-order Runge–Kutta–Verner method
+(ERRATA 9). Loads are piecewise constant in time: a step is one piece, an optimiser's load
+history is one piece per interval. Between samples the state is refined by integrating from
+the sample below (`Response.state_at`), which is what root-finding on crossings uses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from models.scara import ScaraModel
+
+RELTOL = 1e-11
+ABSTOL = 1e-13  # on states scaled to order one
+ROOT_XTOL = 1e-12  # s: event times are located well inside the 1e-9 s the spec asks
+
+
+def state_scale(model: ScaraModel) -> np.ndarray:
+    """Typical magnitudes of q and q̇ (rad, rad/s) for a 25 N, 0.5 N m load."""
+    q = np.abs(np.linalg.solve(model.K, model.J0.T @ np.array([25.0, 25.0, 0.5]))).max()
+    omega = model.natural_frequencies().min()
+    return np.r_[np.full(3, q), np.full(3, q * omega)]
+
+
+class Simulator:
+    """Integrates one ODE `ode(x, w)` under piecewise-constant loads.
+
+    `simulate` integrates over an output grid in one CVODES call, the load entering as a
+    control that is constant between grid points; `flow(x0, w, dt)` is the state after dt
+    under a constant load, for refining between samples.
+    """
+
+    def __init__(self, ode: ca.Function, x_scale: np.ndarray):
+        self.x_scale = np.asarray(x_scale, float)
+        n_x, n_w = ode.size1_in(0), ode.size1_in(1)
+        xs = ca.SX.sym("xs", n_x)
+        w = ca.SX.sym("w", n_w)
+        dt = ca.SX.sym("dt")
+        S = ca.DM(self.x_scale)
+        rhs = ode(S * xs, w) / S
+        self._opts = {"reltol": RELTOL, "abstol": ABSTOL, "max_num_steps": 500000}
+        # time scaled by dt so that one integrator serves any interval length
+        self._flow = ca.integrator("flow", "cvodes",
+                                   {"x": xs, "p": ca.vertcat(w, dt), "ode": dt * rhs},
+                                   0.0, 1.0, self._opts)
+        self._dae = {"x": xs, "u": w, "ode": rhs}
+        self._grids: dict[bytes, ca.Function] = {}
+
+    def flow(self, x0: np.ndarray, w: np.ndarray, dt: float) -> np.ndarray:
+        if dt <= 0.0:
+            return np.asarray(x0, float).copy()
+        out = self._flow(x0=np.asarray(x0) / self.x_scale, p=np.r_[w, dt])["xf"]
+        return np.array(out).ravel() * self.x_scale
+
+    def _grid_integrator(self, t: np.ndarray) -> ca.Function:
+        key = t.tobytes()
+        if key not in self._grids:
+            if len(self._grids) > 32:
+                self._grids.clear()
+            self._grids[key] = ca.integrator("grid", "cvodes", self._dae, float(t[0]),
+                                             list(t[1:]), self._opts)
+        return self._grids[key]
+
+    def simulate(self, x0: np.ndarray, loads: LoadHistory, t: np.ndarray) -> Response:
+        """Response on the grid t (sorted; load breakpoints inside the span are added)."""
+        t = np.asarray(t, float)
+        inner = loads.t[(loads.t > t[0]) & (loads.t < t[-1])]
+        t = np.unique(np.r_[t, inner])
+        w = loads.at(t[:-1])
+        out = self._grid_integrator(t)(x0=np.asarray(x0) / self.x_scale, u=w.T)["xf"]
+        x = np.vstack([np.asarray(x0, float), np.array(out).T * self.x_scale])
+        return Response(t=t, x=x, w=w, simulator=self)
+
+
+@dataclass
+class LoadHistory:
+    """Loads w[k] (rows [Fx, Fy, τz] in {H}, N and N m) acting on [t[k], t[k+1])."""
+
+    t: np.ndarray
+    w: np.ndarray
+
+    @classmethod
+    def step(cls, w: np.ndarray, duration: float) -> LoadHistory:
+        return cls(t=np.array([0.0, duration]), w=np.asarray(w, float)[None, :])
+
+    def at(self, t: np.ndarray | float) -> np.ndarray:
+        """The load acting at time(s) t (the last piece is held beyond the end)."""
+        k = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.w) - 1)
+        return self.w[k]
+
+
+@dataclass
+class Response:
+    """A simulated history: states x[j] at t[j]; w[j] acts on [t[j], t[j+1])."""
+
+    t: np.ndarray
+    x: np.ndarray
+    w: np.ndarray
+    simulator: Simulator
+
+    def state_at(self, t: float) -> np.ndarray:
+        """The state at any time in the span, integrated from the sample below."""
+        j = int(np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.t) - 2))
+        return self.simulator.flow(self.x[j], self.w[j], t - self.t[j])
+
+
+def step_response(model: ScaraModel, w: np.ndarray, t: np.ndarray,
+                  linear: bool = False) -> Response:
+    """The robot at rest at θ0 under a load step w applied at t = 0 (Section 3.1)."""
+    sim = simulator_for(model, linear)
+    return sim.simulate(np.zeros(6), LoadHistory.step(w, float(t[-1])), t)
+
+
+_SIMULATORS: dict[tuple[int, bool], Simulator] = {}
+
+
+def simulator_for(model: ScaraModel, linear: bool = False) -> Simulator:
+    """One simulator per model (and per linearisation), reused for every response."""
+    key = (id(model), linear)
+    if key not in _SIMULATORS:
+        ode = model.ode_linear if linear else model.ode
+        _SIMULATORS[key] = Simulator(ode, state_scale(model))
+    return _SIMULATORS[key]
+
+
+def bisect_switch(reached, a: float, b: float) -> float:
+    """The switch of a predicate false at a and true at b, to ROOT_XTOL; returns a time at
+    which it holds. Bisection, not Brent: the allowable insertion is capped at the depth, so
+    g − h is flat zero past a crossing and a sign-change method would stop at the bracket end."""
+    while b - a > ROOT_XTOL:
+        mid = 0.5 * (a + b)
+        if reached(mid):
+            b = mid
+        else:
+            a = mid
+    return float(b)

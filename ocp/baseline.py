@@ -1,0 +1,98 @@
+"""The paper's plan (Section 3.2): step responses, the min-curve, the worst case, and the
+constant-speed profile with the same crossing time (SPEC §4).
+
+Everything is sampled on one export grid (every `dt_export`, plus the crossing time) and
+checked on a grid `refine` times finer, the grid the verification uses too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from models.scara import ScaraModel
+from models.simulation import LoadHistory
+from ocp.cases import Case, insertion_depth
+from ocp.profiles import (
+    CaseResponse,
+    MinCurve,
+    constant_speed,
+    crossing_check,
+    export_grid,
+    make_admissible,
+    min_curve,
+    respond,
+    step_crossings,
+)
+
+
+@dataclass
+class SampledProfile:
+    """A profile as exported: samples z(t) on the export grid, linear in between."""
+
+    name: str
+    t: np.ndarray
+    z: np.ndarray
+    crossing: float                  # the time every case has crossed, s
+    loads: list[LoadHistory]         # per case, the loads the profile was planned with
+
+    def on(self, t: np.ndarray) -> np.ndarray:
+        return np.interp(t, self.t, self.z)
+
+
+@dataclass
+class Baseline:
+    cases: list[Case]
+    H: float
+    step_crossing: list[float]       # t_i: first time the step response's g_i ≥ h_i
+    worst: int                       # index of the case with the largest t_i
+    curve: MinCurve
+    t: np.ndarray                    # export grid
+    fine: np.ndarray                 # verification grid
+    responses: list[CaseResponse]    # step responses on the fine grid
+    min_curve: SampledProfile
+    constant_speed: SampledProfile
+    constant_speed_violation: np.ndarray   # per case, m
+
+    @property
+    def depths(self) -> np.ndarray:
+        return np.array([c.depth for c in self.cases])
+
+    def g_fine(self) -> np.ndarray:
+        return np.vstack([r.g for r in self.responses])
+
+
+def largest_profile(name: str, responses: list[CaseResponse], H: float, dt_export: float,
+                    refine: int, loads: list[LoadHistory], model: ScaraModel
+                    ) -> tuple[SampledProfile, MinCurve, np.ndarray, list[CaseResponse]]:
+    """The min-curve of given case responses, sampled for export and made admissible under
+    linear interpolation; returns it with the responses re-simulated on the fine grid."""
+    curve = min_curve(responses, H)
+    t, fine = export_grid([curve.T, *curve.crossings], dt_export, refine)
+    fine_responses = [respond(model, r.case, ld, fine) for r, ld in zip(responses, loads)]
+    z_fine = curve.sample(fine_responses, fine)
+    z = z_fine[np.searchsorted(fine, t)]
+    g = np.vstack([r.g for r in fine_responses])
+    depths = np.array([r.case.depth for r in responses])
+    z = make_admissible(t, z, fine, g, depths, [curve.T, *curve.crossings])
+    return SampledProfile(name, t, z, curve.T, loads), curve, fine, fine_responses
+
+
+def plan_baseline(model: ScaraModel, cases: list[Case], dt_export: float = 1e-5,
+                  refine: int = 10) -> Baseline:
+    """Step responses of every case, the min-curve and the constant-speed profile."""
+    H = insertion_depth(cases)
+    responses, crossings = step_crossings(model, cases, dt_export)
+    horizon = responses[0].t[-1]
+    loads = [LoadHistory.step(c.load_step, horizon) for c in cases]
+    profile, curve, fine, fine_responses = largest_profile(
+        "min_curve", responses, H, dt_export, refine, loads, model)
+    const = SampledProfile("constant_speed", profile.t, constant_speed(profile.t, H, curve.T),
+                           curve.T, loads)
+    g = np.vstack([r.g for r in fine_responses])
+    viol, _ = crossing_check(fine, const.on(fine), g, np.array([c.depth for c in cases]))
+    return Baseline(cases=cases, H=H, step_crossing=crossings,
+                    worst=int(np.argmax(crossings)), curve=curve, t=profile.t, fine=fine,
+                    responses=fine_responses, min_curve=profile, constant_speed=const,
+                    constant_speed_violation=viol)

@@ -1,0 +1,110 @@
+"""The misalignment cases (Fig. 2, Fig. 12, SPEC §3) built from the task's case table."""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from models.errors import InputError
+from ocp.compatibility import Structure, allowable_function, branch_function, depth_expression
+from ocp.task import Task
+
+
+@dataclass(frozen=True)
+class Case:
+    """A misalignment (dx, dy, dθ) ≥ 0 with its sign pattern and its allowable loads.
+
+    Loads w = [Fx, Fy, τz] lie in s_j·[0, allowable_j] for the directions j the case is
+    misaligned in, and are 0 in the others.
+    """
+
+    name: str
+    label: str
+    misalignment: np.ndarray   # (dx, dy, dθ): m, m, rad
+    signs: np.ndarray          # s_j = ±1 for (x, y, θz)
+    allowable: np.ndarray      # allowable |load| per direction, 0 where not acting
+    tan_alpha: float
+    peg_width: float
+
+    @property
+    def structure(self) -> Structure:
+        dx, dy, dth = self.misalignment
+        return Structure(face_x=dx > 0.0, face_y=dy > 0.0, rotation=dth > 0.0)
+
+    @property
+    def parameters(self) -> np.ndarray:
+        """The parameter vector of ocp.compatibility (tan α, b, dx, dy, dθ, sx, sy, sθ)."""
+        return np.r_[self.tan_alpha, self.peg_width, self.misalignment, self.signs]
+
+    @property
+    def acting(self) -> np.ndarray:
+        return self.allowable > 0.0
+
+    @property
+    def load_step(self) -> np.ndarray:
+        """The allowable loads applied in full: the paper's step input (Section 3.1)."""
+        return self.signs * self.allowable
+
+    @property
+    def load_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lo = np.minimum(0.0, self.load_step)
+        hi = np.maximum(0.0, self.load_step)
+        return lo, hi
+
+    @property
+    def depth(self) -> float:
+        """h_i = D tan α + z_r(dθ), m."""
+        return float(depth_expression(self.parameters))
+
+    def allowable_insertion(self, delta: np.ndarray) -> np.ndarray:
+        """g_i for deflections Δ of shape (n, 3) or (3,) (Eq. 4 generalised)."""
+        delta = np.atleast_2d(delta)
+        f = allowable_function(self.structure).map(delta.shape[0])
+        return np.array(f(delta.T, self.parameters)).ravel()
+
+    def branches(self, delta: ca.SX | ca.MX) -> ca.SX | ca.MX:
+        return branch_function(self.structure)(delta, self.parameters)
+
+    def corrected(self, delta: np.ndarray) -> np.ndarray:
+        """Deflections counted in the direction of correction, s_j Δ_j."""
+        return np.asarray(delta) * self.signs
+
+
+def build_cases(task: Task) -> list[Case]:
+    """The task's cases, and with `signs: all` every sign pattern of the multi-direction ones."""
+    Fx, Fy, tau = task.allowable_lateral()
+    full = np.array([Fx, Fy, tau])
+    cases = []
+    for spec in task.cases:
+        factors = [task.rho if f == "rho" else f for f in (spec.dx, spec.dy)]
+        mis = np.array([factors[0] * task.d, factors[1] * task.d, spec.dtheta * task.dtheta])
+        if not np.any(mis > 0.0):
+            raise InputError(f"task.cases.{spec.name}: has no misalignment with rho = {task.rho:g}")
+        if mis[2] >= np.pi / 4:
+            raise InputError(f"task.cases.{spec.name}.dtheta: misalignment {mis[2]:g} rad "
+                             "is not below pi/4")
+        acting = mis > 0.0
+        allowable = np.where(acting, full, 0.0)
+        patterns = [np.ones(3)]
+        if task.signs == "all" and acting.sum() >= 2:
+            idx = np.flatnonzero(acting)
+            patterns = []
+            for combo in itertools.product((1.0, -1.0), repeat=len(idx)):
+                s = np.ones(3)
+                s[idx] = combo
+                patterns.append(s)
+        for s in patterns:
+            suffix = "" if np.all(s > 0) else "".join(
+                "+" if s[j] > 0 else "-" for j in np.flatnonzero(acting))
+            cases.append(Case(name=spec.name + suffix, label=spec.label, misalignment=mis,
+                              signs=s, allowable=allowable, tan_alpha=task.tan_alpha,
+                              peg_width=task.peg_width))
+    return cases
+
+
+def insertion_depth(cases: list[Case]) -> float:
+    """H = max_i h_i: the whole crossing ends when every case is in the hole."""
+    return max(c.depth for c in cases)

@@ -1,0 +1,35 @@
+# The default insertion task (SPEC sections 2-3). A user's task file may give any subset of
+# these fields; the rest take the values below. Units are SI unless the name says otherwise.
+
+chamfer_deg: 45.0        # alpha: the chamfer face's angle from the horizontal (Eq. 1)
+peg_width_m: 0.020       # b: width of the square peg (Eq. 2); not in the paper (ERRATA 7)
+
+misalignment:            # not in the paper (ERRATA 7)
+  d_m: 5.0e-5            # d: the larger translational misalignment
+  rho: 0.5               # the smaller one is rho*d in the unequal cases (0 <= rho <= 1)
+  dtheta_rad: 2.0e-4     # the rotational misalignment about z
+
+loads:                   # the allowable contact loads (SPEC section 2)
+  mode: contact          # contact: a limit on each chamfer face's normal force; lateral: Fx, Fy given
+  normal_max_N: 35.35533905932738   # contact mode: N_max = 25 N / sin 45 deg, the paper's 25 N at 45 deg
+  mu: 0.0                # contact mode: friction coefficient on the chamfer face
+  Fx_N: 25.0             # lateral mode: allowable Fx in {H}
+  Fy_N: 25.0             # lateral mode: allowable Fy in {H}
+  tau_z_Nm: 0.5          # both modes: allowable moment about z
+
+# The misalignment cases of Fig. 2 / Fig. 12. dx and dy are multiples of d (a number, or
+# "rho" for rho*d), dtheta a multiple of dtheta_rad. A case acts with the allowable loads of
+# the directions it is misaligned in. Add, drop or change cases freely.
+cases:
+  a: {label: dx only, dx: 1, dy: 0, dtheta: 0}
+  b: {label: dy only, dx: 0, dy: 1, dtheta: 0}
+  c: {label: dx > dy, dx: 1, dy: rho, dtheta: 0}
+  d: {label: dy > dx, dx: rho, dy: 1, dtheta: 0}
+  e: {label: dθz only, dx: 0, dy: 0, dtheta: 1}
+  f: {label: dx > dy and dθz, dx: 1, dy: rho, dtheta: 1}
+  g: {label: dy > dx and dθz, dx: rho, dy: 1, dtheta: 1}
+  h: {label: dx = dy and dθz, dx: 1, dy: 1, dtheta: 1}
+
+signs: paper             # paper: the cases as listed; all: add every sign pattern of the
+                         # multi-direction cases (SPEC section 3)
+z_axis_limits: false     # true: the robot file's z-axis speed and acceleration bound the crossing

@@ -1,0 +1,251 @@
+"""Insertion profiles against the cases' allowable insertion (Section 3.2, SPEC §3–4).
+
+The crossing rule (one definition, used everywhere): case i constrains the insertion from
+t = 0 up to and including τ_i, the first time z reaches the case's depth h_i; so
+min(z, h_i) ≤ g_i(t) for t ≤ τ_i and, once the peg is in the hole, nothing.
+
+The min-curve is the largest non-decreasing z ≤ H obeying that rule against every case's
+response. With E(t) = min over uncrossed j of g_j(t), z(t) = inf over s ≥ t of E(s), and
+the crossing times are a fixed point: τ_i is the first time g_i ≥ h_i after every other case
+has let z reach h_i (the last time before τ_j at which g_j < h_i). Crossing times are found
+by bisection on the integrator's states between samples, not on the sampling grid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from models.errors import InfeasibleError
+from models.scara import ScaraModel
+from models.simulation import ROOT_XTOL, LoadHistory, Response, bisect_switch, simulator_for
+from ocp.cases import Case
+
+
+@dataclass
+class CaseResponse:
+    """One case's deflection history under its loads and its allowable insertion g_i(t)."""
+
+    case: Case
+    model: ScaraModel
+    response: Response
+    delta: np.ndarray = field(init=False)
+    g: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        r = self.response
+        self.delta = np.array(self.model.deflection.map(len(r.t))(r.x.T)).T
+        self.g = self.case.allowable_insertion(self.delta[:, :3])
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.response.t
+
+    def g_at(self, t: float) -> float:
+        j = np.searchsorted(self.t, t)
+        if j < len(self.t) and abs(self.t[j] - t) < 1e-15:
+            return float(self.g[j])
+        delta = np.array(self.model.deflection(self.response.state_at(t))).ravel()[:3]
+        return float(self.case.allowable_insertion(delta)[0])
+
+    def first_reach(self, level: float, t_from: float = 0.0) -> float | None:
+        """The first t ≥ t_from with g(t) ≥ level (g there is ≥ level, not just close)."""
+        if self.g_at(t_from) >= level:
+            return t_from
+        later = np.flatnonzero((self.t > t_from) & (self.g >= level))
+        if later.size == 0:
+            return None
+        j = later[0]
+        return bisect_switch(lambda s: self.g_at(s) >= level, max(self.t[j - 1], t_from), self.t[j])
+
+    def last_below(self, level: float, t_until: float) -> float:
+        """sup{s < t_until : g(s) < level}: how long this case holds z below `level`."""
+        if self.g_at(t_until) < level:
+            return t_until
+        below = np.flatnonzero((self.t < t_until) & (self.g < level))
+        j = below[-1]
+        return bisect_switch(lambda s: self.g_at(s) >= level, self.t[j], min(self.t[j + 1], t_until))
+
+    def overshoot(self, t_until: float) -> dict[str, float]:
+        """Largest travel past alignment, s_j Δ_j − d_j ≥ 0, per misaligned direction, t ≤ τ_i."""
+        keep = self.t <= t_until
+        out = {}
+        for j, name in enumerate(("x", "y", "theta")):
+            if self.case.misalignment[j] > 0.0:
+                past = self.case.signs[j] * self.delta[keep, j] - self.case.misalignment[j]
+                out[name] = float(max(0.0, past.max()))
+        return out
+
+
+def respond(model: ScaraModel, case: Case, loads: LoadHistory, t: np.ndarray) -> CaseResponse:
+    """Simulate a case from rest at θ0 under a load history, sampled on t."""
+    return CaseResponse(case, model, simulator_for(model).simulate(np.zeros(6), loads, t))
+
+
+def step_crossings(model: ScaraModel, cases: list[Case], dt: float,
+                   chunk: float = 0.01) -> tuple[list[CaseResponse], list[float]]:
+    """Step responses long enough for every case to cross, and their crossing times t_i.
+
+    A case that has not crossed within four periods of the slowest mode never will under a
+    step: that is an InfeasibleError naming the case, the misalignment and the largest
+    deflection the allowable loads produced.
+    """
+    t_max = 4 * 2 * np.pi / model.natural_frequencies().min()
+    horizon = chunk
+    while True:
+        t = np.linspace(0.0, horizon, int(round(horizon / dt)) + 1)
+        responses = [respond(model, c, LoadHistory.step(c.load_step, horizon), t) for c in cases]
+        crossings = [r.first_reach(r.case.depth) for r in responses]
+        if all(c is not None for c in crossings):
+            return responses, crossings
+        if horizon >= t_max:
+            raise InfeasibleError(_never_crosses(responses, crossings, horizon))
+        horizon = min(2 * horizon, t_max)
+
+
+def _never_crosses(responses: list[CaseResponse], crossings: list, horizon: float) -> str:
+    parts = []
+    for r, tc in zip(responses, crossings):
+        if tc is not None:
+            continue
+        c = r.case
+        names = ("dx", "dy", "dθz")
+        units = (1e3, 1e3, 1e3)
+        shown = ("mm", "mm", "mrad")
+        short = [j for j in range(3) if c.misalignment[j] > 0
+                 and (c.signs[j] * r.delta[:, j]).max() < c.misalignment[j]]
+        j = short[0] if short else int(np.argmax(c.misalignment > 0))
+        reach = (c.signs[j] * r.delta[:, j]).max()
+        parts.append(f"case {c.name}: the misalignment {names[j]} = "
+                     f"{c.misalignment[j] * units[j]:.4g} {shown[j]} is larger than the largest "
+                     f"deflection {max(reach, 0) * units[j]:.4g} {shown[j]} its allowable loads "
+                     f"produce within {horizon * 1e3:.0f} ms")
+    return "; ".join(parts)
+
+
+@dataclass
+class MinCurve:
+    """The largest admissible insertion for given case responses (SPEC §4)."""
+
+    crossings: list[float]   # τ_i
+    T: float                 # the time every case has crossed
+    H: float
+
+    def sample(self, responses: list[CaseResponse], t: np.ndarray) -> np.ndarray:
+        """z on a grid that holds the responses' samples (t ≤ τ_j counts j as uncrossed)."""
+        E = np.full(len(t), self.H)
+        for r, tau in zip(responses, self.crossings):
+            g = np.array([r.g_at(s) for s in t]) if not _same_grid(r.t, t) else r.g
+            E = np.where(t <= tau, np.minimum(E, g), E)
+        z = np.minimum.accumulate(E[::-1])[::-1]
+        return np.where(t > self.T, self.H, np.minimum(z, self.H))
+
+
+def _same_grid(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.shape == b.shape and np.array_equal(a, b)
+
+
+def min_curve(responses: list[CaseResponse], H: float, max_iter: int = 100) -> MinCurve:
+    """The fixed point of the crossing times and the time T the whole crossing ends."""
+    depths = [r.case.depth for r in responses]
+    tau = []
+    for r, h in zip(responses, depths):
+        t0 = r.first_reach(h)
+        if t0 is None:
+            raise InfeasibleError(f"case {r.case.name}: g never reaches the depth "
+                                  f"{h * 1e6:.4g} µm within {r.t[-1] * 1e3:.3g} ms")
+        tau.append(t0)
+    for _ in range(max_iter):
+        changed = False
+        for i, (r, h) in enumerate(zip(responses, depths)):
+            held = max(rj.last_below(h, tj) for rj, tj in zip(responses, tau))
+            if held > tau[i] + ROOT_XTOL:
+                later = r.first_reach(h, held)
+                if later is None:
+                    raise InfeasibleError(f"case {r.case.name}: the other cases hold the "
+                                          f"insertion below its depth until {held * 1e3:.4g} ms, "
+                                          "after which it never crosses")
+                tau[i], changed = later, True
+        if not changed:
+            break
+    T = max(rj.last_below(H, tj) for rj, tj in zip(responses, tau))
+    return MinCurve(crossings=tau, T=max(T, max(tau)), H=H)
+
+
+def crossing_check(t: np.ndarray, z: np.ndarray, g: np.ndarray, depths: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Per case, the largest violation of the crossing rule and the crossing time τ_i.
+
+    g has shape (n_cases, len(t)). Violation: max over samples k ≤ κ_i of min(z_k, h_i) − g_ik,
+    κ_i the first sample with z ≥ h_i; a case that never crosses counts as violated by h_i − z.
+    """
+    viol = np.empty(len(depths))
+    tau = np.empty(len(depths))
+    for i, h in enumerate(depths):
+        above = np.flatnonzero(z >= h)
+        k = above[0] if above.size else len(t) - 1
+        viol[i] = np.max(np.minimum(z[:k + 1], h) - g[i, :k + 1])
+        if not above.size:
+            viol[i] = max(viol[i], h - z[-1])
+        tau[i] = t[k]
+    return viol, tau
+
+
+def constant_speed(t: np.ndarray, H: float, T: float) -> np.ndarray:
+    """z = H t / T, the conventional profile with the min-curve's crossing time."""
+    return np.minimum(H * t / T, H)
+
+
+def export_grid(ends: list[float], dt: float, refine: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """The sample grid (every dt, plus each profile's end time) and the verification grid
+    (each sample interval split in `refine`)."""
+    t_end = max(ends) + dt
+    t = np.unique(np.r_[np.arange(0.0, t_end + dt / 2, dt), ends])
+    fine = np.unique(np.concatenate([np.linspace(a, b, refine + 1) for a, b in zip(t[:-1], t[1:])]))
+    return t, fine
+
+
+def make_admissible(t: np.ndarray, z: np.ndarray, fine: np.ndarray, g_fine: np.ndarray,
+                    depths: np.ndarray, pinned_times: list[float], tol: float = 1e-13,
+                    max_iter: int = 200) -> np.ndarray:
+    """Lower samples until the linear interpolation obeys the crossing rule on `fine`.
+
+    Where a chord cuts a curve its free end(s) are lowered by the excess, then the samples
+    are made non-decreasing again. Samples at the crossing times (where the min-curve jumps
+    up as a case drops out) and from the end of the crossing on are pinned: lowering them
+    would delay a crossing and move the jump into the next chord.
+    """
+    z = z.copy()
+    left = np.clip(np.searchsorted(t, fine, side="right") - 1, 0, len(t) - 2)
+    s = (fine - t[left]) / (t[left + 1] - t[left])
+    pinned = np.isin(t, pinned_times) | (t >= max(pinned_times))
+    for _ in range(max_iter):
+        zf = np.interp(fine, t, z)
+        excess = np.full(len(fine), -np.inf)
+        for i, h in enumerate(depths):
+            above = np.flatnonzero(zf >= h)
+            k = above[0] if above.size else len(fine) - 1
+            excess[:k + 1] = np.maximum(excess[:k + 1],
+                                        np.minimum(zf[:k + 1], h) - g_fine[i, :k + 1])
+        bad = np.flatnonzero(excess > tol)
+        if bad.size == 0:
+            return z
+        for k in bad:
+            m, frac, e = left[k], s[k], excess[k]
+            if frac < 1e-9 and not pinned[m]:
+                z[m] -= e
+            elif frac > 1 - 1e-9 and not pinned[m + 1]:
+                z[m + 1] -= e
+            elif not pinned[m] and not pinned[m + 1]:
+                z[m] -= e
+                z[m + 1] -= e
+            elif not pinned[m]:
+                z[m] -= e / (1.0 - frac)
+            elif not pinned[m + 1]:
+                z[m + 1] -= e / frac
+            else:
+                raise RuntimeError(f"the chord {t[m]:.6g}–{t[m + 1]:.6g} s between two pinned "
+                                   f"samples violates the crossing rule by {e:.3g} m")
+        z = np.maximum(np.minimum.accumulate(z[::-1])[::-1], 0.0)
+    raise RuntimeError("could not make the sampled profile admissible")

@@ -1,0 +1,182 @@
+"""The task file: chamfer, peg, misalignments, allowable loads and the case table (SPEC §2–3)."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from models.errors import InputError
+from models.parameters import check_keys, number, read_yaml
+
+DEFAULT_TASK = Path(__file__).with_name("default_task.yaml")
+LOAD_MODES = ("contact", "lateral")
+
+
+@dataclass(frozen=True)
+class CaseSpec:
+    """One row of the case table: misalignment as multiples of (d, d, dθ)."""
+
+    name: str
+    label: str
+    dx: float | str
+    dy: float | str
+    dtheta: float
+
+
+@dataclass(frozen=True)
+class Task:
+    chamfer: float          # α, rad
+    peg_width: float        # b, m
+    d: float                # m
+    rho: float
+    dtheta: float           # rad
+    load_mode: str
+    normal_max: float       # N
+    mu: float
+    Fx: float               # N (lateral mode)
+    Fy: float
+    tau_z: float            # N m
+    cases: tuple[CaseSpec, ...]
+    signs: str
+    z_axis_limits: bool
+    raw: dict               # every input as used, defaults filled in (for summary.yaml)
+
+    @property
+    def tan_alpha(self) -> float:
+        return float(np.tan(self.chamfer))
+
+    def allowable_lateral(self) -> tuple[float, float, float]:
+        """Allowable (Fx, Fy, τz) in {H} (SPEC §2): given, or from the face's normal-force limit."""
+        if self.load_mode == "lateral":
+            return self.Fx, self.Fy, self.tau_z
+        a = self.chamfer
+        lateral = self.normal_max * (np.sin(a) - self.mu * np.cos(a))
+        return lateral, lateral, self.tau_z
+
+    def vertical_reaction(self) -> float:
+        """The insertion axis's reaction at the normal-force limit, N (contact mode)."""
+        a = self.chamfer
+        return self.normal_max * (np.cos(a) + self.mu * np.sin(a))
+
+
+def _merge(base: dict, override: dict, where: str) -> dict:
+    out = copy.deepcopy(base)
+    for key, value in override.items():
+        if key not in base:
+            raise InputError(f"{where}{key}: unknown field (expected one of {', '.join(base)})")
+        if key == "cases":  # a user's table replaces the default one
+            out[key] = value
+        elif isinstance(base[key], dict):
+            if not isinstance(value, dict):
+                raise InputError(f"{where}{key}: expected a mapping, got {value!r}")
+            out[key] = _merge(base[key], value, f"{where}{key}.")
+        else:
+            out[key] = value
+    return out
+
+
+def load_task(path: str | Path | None = None, **overrides: Any) -> Task:
+    """Read a task file over the defaults; `overrides` (e.g. chamfer_deg=30) win over both."""
+    raw = read_yaml(DEFAULT_TASK, "task")
+    if path is not None:
+        raw = _merge(raw, read_yaml(path, "task"), "task.")
+    for key, value in overrides.items():
+        if value is None:
+            continue
+        section, _, field = key.rpartition(".")
+        target = raw[section] if section else raw
+        if field not in target:
+            raise InputError(f"task.{key}: unknown field")
+        target[field] = value
+    return parse_task(raw)
+
+
+def parse_task(raw: dict) -> Task:
+    """Check a complete task mapping; every problem is a one-line InputError."""
+    check_keys(raw, {"chamfer_deg", "peg_width_m", "misalignment", "loads", "cases", "signs",
+                     "z_axis_limits"}, set(), "task")
+    chamfer_deg = number(raw["chamfer_deg"], "task.chamfer_deg")
+    if not 0.0 < chamfer_deg < 90.0:
+        raise InputError(f"task.chamfer_deg: must lie strictly between 0 and 90, got {chamfer_deg:g}")
+    b = _positive(raw["peg_width_m"], "task.peg_width_m")
+
+    mis = raw["misalignment"]
+    check_keys(mis, {"d_m", "rho", "dtheta_rad"}, set(), "task.misalignment")
+    d = _positive(mis["d_m"], "task.misalignment.d_m")
+    rho = number(mis["rho"], "task.misalignment.rho")
+    if not 0.0 <= rho <= 1.0:
+        raise InputError(f"task.misalignment.rho: must lie in [0, 1], got {rho:g}")
+    dtheta = number(mis["dtheta_rad"], "task.misalignment.dtheta_rad")
+    if not 0.0 <= dtheta < np.pi / 4:
+        raise InputError(f"task.misalignment.dtheta_rad: must lie in [0, pi/4), got {dtheta:g}")
+
+    loads = raw["loads"]
+    check_keys(loads, {"mode", "normal_max_N", "mu", "Fx_N", "Fy_N", "tau_z_Nm"}, set(),
+               "task.loads")
+    mode = loads["mode"]
+    if mode not in LOAD_MODES:
+        raise InputError(f"task.loads.mode: {mode!r} is not one of {', '.join(LOAD_MODES)}")
+    normal_max = _positive(loads["normal_max_N"], "task.loads.normal_max_N")
+    mu = number(loads["mu"], "task.loads.mu")
+    if mu < 0.0:
+        raise InputError(f"task.loads.mu: must not be negative, got {mu:g}")
+    Fx = _positive(loads["Fx_N"], "task.loads.Fx_N")
+    Fy = _positive(loads["Fy_N"], "task.loads.Fy_N")
+    tau_z = _positive(loads["tau_z_Nm"], "task.loads.tau_z_Nm")
+    alpha = np.radians(chamfer_deg)
+    if mode == "contact" and np.tan(alpha) <= mu:
+        raise InputError(f"task.loads.mu: {mu:g} >= tan(chamfer_deg = {chamfer_deg:g}) = "
+                         f"{np.tan(alpha):.4g}: the peg wedges on the chamfer")
+
+    signs = raw["signs"]
+    if signs not in ("paper", "all"):
+        raise InputError(f"task.signs: {signs!r} is not one of paper, all")
+    if not isinstance(raw["z_axis_limits"], bool):
+        raise InputError(f"task.z_axis_limits: expected true or false, got {raw['z_axis_limits']!r}")
+
+    return Task(chamfer=float(alpha), peg_width=b, d=d, rho=rho, dtheta=dtheta, load_mode=mode,
+                normal_max=normal_max, mu=mu, Fx=Fx, Fy=Fy, tau_z=tau_z,
+                cases=_parse_cases(raw["cases"]), signs=signs,
+                z_axis_limits=raw["z_axis_limits"], raw=copy.deepcopy(raw))
+
+
+def _positive(value: Any, field: str) -> float:
+    v = number(value, field)
+    if v <= 0.0:
+        raise InputError(f"{field}: must be positive, got {v:g}")
+    return v
+
+
+def _parse_cases(table: Any) -> tuple[CaseSpec, ...]:
+    if not isinstance(table, dict) or not table:
+        raise InputError(f"task.cases: expected a non-empty mapping of cases, got {table!r}")
+    cases = []
+    for name, row in table.items():
+        where = f"task.cases.{name}"
+        if not isinstance(row, dict):
+            raise InputError(f"{where}: expected {{label, dx, dy, dtheta}}, got {row!r}")
+        check_keys(row, {"dx", "dy", "dtheta"}, {"label"}, where)
+        factors = []
+        for key in ("dx", "dy"):
+            v = row[key]
+            if v != "rho":
+                v = number(v, f"{where}.{key}")
+                if v < 0.0:
+                    raise InputError(f"{where}.{key}: must not be negative, got {v:g}")
+            factors.append(v)
+        dth = number(row["dtheta"], f"{where}.dtheta")
+        if dth < 0.0:
+            raise InputError(f"{where}.dtheta: must not be negative, got {dth:g}")
+        if all(f == 0 for f in factors) and dth == 0:
+            raise InputError(f"{where}: has no misalignment (dx = dy = dtheta = 0)")
+        cases.append(CaseSpec(str(name), str(row.get("label", name)), factors[0], factors[1], dth))
+    return tuple(cases)
+
+
+def task_yaml(task: Task) -> str:
+    return yaml.safe_dump(task.raw, sort_keys=False)
