@@ -31,9 +31,9 @@ def state_scale(model: ScaraModel) -> np.ndarray:
 class Simulator:
     """Integrates one ODE `ode(x, w)` under piecewise-constant loads.
 
-    `simulate` integrates over an output grid in one CVODES call, the load entering as a
-    control that is constant between grid points; `flow(x0, w, dt)` is the state after dt
-    under a constant load, for refining between samples.
+    `simulate` integrates over an output grid, piece by piece of constant load;
+    `flow(x0, w, dt)` is the state after dt under a constant load, for refining between
+    samples.
     """
 
     def __init__(self, ode: ca.Function, x_scale: np.ndarray):
@@ -49,8 +49,8 @@ class Simulator:
         self._flow = ca.integrator("flow", "cvodes",
                                    {"x": xs, "p": ca.vertcat(w, dt), "ode": dt * rhs},
                                    0.0, 1.0, self._opts)
-        self._dae = {"x": xs, "u": w, "ode": rhs}
-        self._grids: dict[bytes, ca.Function] = {}
+        self._flow_dae = {"x": xs, "p": ca.vertcat(w, dt), "ode": dt * rhs}
+        self._grids: dict[int, ca.Function] = {}
 
     def flow(self, x0: np.ndarray, w: np.ndarray, dt: float) -> np.ndarray:
         if dt <= 0.0:
@@ -58,23 +58,42 @@ class Simulator:
         out = self._flow(x0=np.asarray(x0) / self.x_scale, p=np.r_[w, dt])["xf"]
         return np.array(out).ravel() * self.x_scale
 
-    def _grid_integrator(self, t: np.ndarray) -> ca.Function:
-        key = t.tobytes()
-        if key not in self._grids:
-            if len(self._grids) > 32:
-                self._grids.clear()
-            self._grids[key] = ca.integrator("grid", "cvodes", self._dae, float(t[0]),
-                                             list(t[1:]), self._opts)
-        return self._grids[key]
+    def _uniform(self, n: int) -> ca.Function:
+        """n equally spaced outputs of one constant-load interval (time scaled to [0, 1])."""
+        if n not in self._grids:
+            tout = list(np.linspace(0.0, 1.0, n + 1)[1:])
+            self._grids[n] = ca.integrator(f"uniform{n}", "cvodes", self._flow_dae, 0.0, tout,
+                                           self._opts)
+        return self._grids[n]
+
+    def trajectory(self, x0: np.ndarray, w: np.ndarray, dt: float, n: int) -> np.ndarray:
+        """States at dt·j/n, j = 1..n, under a constant load (shape (n, n_x))."""
+        out = self._uniform(n)(x0=np.asarray(x0) / self.x_scale, p=np.r_[w, dt])["xf"]
+        return np.array(out).T * self.x_scale
 
     def simulate(self, x0: np.ndarray, loads: LoadHistory, t: np.ndarray) -> Response:
-        """Response on the grid t (sorted; load breakpoints inside the span are added)."""
+        """Response on the grid t (sorted; load breakpoints inside the span are added).
+
+        The integration restarts at every load breakpoint (CVODES does not step across a
+        discontinuity reliably); within a piece, each run of equally spaced samples is one
+        CVODES call.
+        """
         t = np.asarray(t, float)
         inner = loads.t[(loads.t > t[0]) & (loads.t < t[-1])]
         t = np.unique(np.r_[t, inner])
         w = loads.at(t[:-1])
-        out = self._grid_integrator(t)(x0=np.asarray(x0) / self.x_scale, u=w.T)["xf"]
-        x = np.vstack([np.asarray(x0, float), np.array(out).T * self.x_scale])
+        x = np.empty((len(t), len(x0)))
+        x[0] = x0
+        piece = np.r_[0, np.flatnonzero(np.any(w[1:] != w[:-1], axis=1)) + 1, len(t) - 1]
+        for a, b in zip(piece[:-1], piece[1:]):
+            j = a
+            while j < b:  # runs of equal spacing from sample j
+                d = t[j + 1] - t[j]
+                k = j + 1
+                while k < b and abs((t[k + 1] - t[k]) - d) <= 1e-9 * d:
+                    k += 1
+                x[j + 1:k + 1] = self.trajectory(x[j], w[j], t[k] - t[j], k - j)
+                j = k
         return Response(t=t, x=x, w=w, simulator=self)
 
 
@@ -117,16 +136,12 @@ def step_response(model: ScaraModel, w: np.ndarray, t: np.ndarray,
     return sim.simulate(np.zeros(6), LoadHistory.step(w, float(t[-1])), t)
 
 
-_SIMULATORS: dict[tuple[int, bool], Simulator] = {}
-
-
 def simulator_for(model: ScaraModel, linear: bool = False) -> Simulator:
-    """One simulator per model (and per linearisation), reused for every response."""
-    key = (id(model), linear)
-    if key not in _SIMULATORS:
-        ode = model.ode_linear if linear else model.ode
-        _SIMULATORS[key] = Simulator(ode, state_scale(model))
-    return _SIMULATORS[key]
+    """One simulator per model (and per linearisation), kept on the model and reused."""
+    cache = model.__dict__.setdefault("_simulators", {})
+    if linear not in cache:
+        cache[linear] = Simulator(model.ode_linear if linear else model.ode, state_scale(model))
+    return cache[linear]
 
 
 def bisect_switch(reached, a: float, b: float) -> float:

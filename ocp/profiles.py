@@ -105,22 +105,25 @@ def step_crossings(model: ScaraModel, cases: list[Case], dt: float,
 
 
 def _never_crosses(responses: list[CaseResponse], crossings: list, horizon: float) -> str:
+    names, shown = ("dx", "dy", "dθz"), ("mm", "mm", "mrad")
     parts = []
     for r, tc in zip(responses, crossings):
         if tc is not None:
             continue
         c = r.case
-        names = ("dx", "dy", "dθz")
-        units = (1e3, 1e3, 1e3)
-        shown = ("mm", "mm", "mrad")
-        short = [j for j in range(3) if c.misalignment[j] > 0
-                 and (c.signs[j] * r.delta[:, j]).max() < c.misalignment[j]]
-        j = short[0] if short else int(np.argmax(c.misalignment > 0))
-        reach = (c.signs[j] * r.delta[:, j]).max()
-        parts.append(f"case {c.name}: the misalignment {names[j]} = "
-                     f"{c.misalignment[j] * units[j]:.4g} {shown[j]} is larger than the largest "
-                     f"deflection {max(reach, 0) * units[j]:.4g} {shown[j]} its allowable loads "
-                     f"produce within {horizon * 1e3:.0f} ms")
+        reach = (c.signs * r.delta[:, :3]).max(axis=0)
+        short = [j for j in range(3) if c.misalignment[j] > 0 and reach[j] < c.misalignment[j]]
+        if short:
+            j = short[0]
+            parts.append(f"case {c.name}: the misalignment {names[j]} = "
+                         f"{c.misalignment[j] * 1e3:.4g} {shown[j]} is larger than the largest "
+                         f"deflection {max(reach[j], 0) * 1e3:.4g} {shown[j]} its allowable loads "
+                         f"produce within {horizon * 1e3:.0f} ms")
+        else:
+            parts.append(f"case {c.name}: each misaligned direction is corrected at some time, "
+                         "but never all at once: the allowable insertion peaks at "
+                         f"{r.g.max() * 1e6:.4g} µm, short of the depth {c.depth * 1e6:.4g} µm, "
+                         f"within {horizon * 1e3:.0f} ms")
     return "; ".join(parts)
 
 
@@ -231,21 +234,25 @@ def make_admissible(t: np.ndarray, z: np.ndarray, fine: np.ndarray, g_fine: np.n
         bad = np.flatnonzero(excess > tol)
         if bad.size == 0:
             return z
+        # per sample, the largest lowering any cut asks of it (not their sum)
+        lower = np.zeros(len(z))
         for k in bad:
             m, frac, e = left[k], s[k], excess[k]
             if frac < 1e-9 and not pinned[m]:
-                z[m] -= e
+                need = ((m, e),)
             elif frac > 1 - 1e-9 and not pinned[m + 1]:
-                z[m + 1] -= e
+                need = ((m + 1, e),)
             elif not pinned[m] and not pinned[m + 1]:
-                z[m] -= e
-                z[m + 1] -= e
+                need = ((m, e), (m + 1, e))
             elif not pinned[m]:
-                z[m] -= e / (1.0 - frac)
+                need = ((m, e / (1.0 - frac)),)
             elif not pinned[m + 1]:
-                z[m + 1] -= e / frac
+                need = ((m + 1, e / frac),)
             else:
                 raise RuntimeError(f"the chord {t[m]:.6g}–{t[m + 1]:.6g} s between two pinned "
                                    f"samples violates the crossing rule by {e:.3g} m")
+            for j, amount in need:
+                lower[j] = max(lower[j], amount)
+        z -= lower
         z = np.maximum(np.minimum.accumulate(z[::-1])[::-1], 0.0)
     raise RuntimeError("could not make the sampled profile admissible")

@@ -1,0 +1,124 @@
+"""Shared fixtures: the default robot and its model, built once per test session.
+
+Also the paper's formulas (Appendix A, Eqs. 1–3, SPEC §1–3), typed here from the paper and
+the spec, independently of the code under test, so that tests compare against them.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from models.robot import DEFAULT_ROBOT, load_robot  # noqa: E402
+from models.scara import ScaraModel, inertial_vector  # noqa: E402
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "bug: the test exposes a bug in the non-test code (expected to fail until fixed)")
+
+
+# --------------------------------------------------------------------------------------------
+# The paper's formulas, typed from paper.md Appendix A.1 / A.3 and SPEC §1–3
+# --------------------------------------------------------------------------------------------
+
+def paper_params(robot) -> dict:
+    return {n: getattr(robot, n) for n in
+            ("m1", "m2", "m3", "a1", "a2", "a1_star", "a2_star", "I1", "I2", "I3")}
+
+
+def paper_m(theta, p: dict) -> np.ndarray:
+    """Appendix A.1, with m13 = m23 = +I3 and m33 = I3 (ERRATA 3)."""
+    m1, m2, m3 = p["m1"], p["m2"], p["m3"]
+    a1, a2, a1s, a2s = p["a1"], p["a2"], p["a1_star"], p["a2_star"]
+    I1, I2, I3 = p["I1"], p["I2"], p["I3"]
+    c2 = np.cos(theta[1])
+    m11 = ((m1 * a1s**2 + I1) + (m2 * a1**2 + m2 * a2s**2 + 2 * m2 * a1 * a2s * c2 + I2)
+           + (m3 * a1**2 + m3 * a2**2 + 2 * m3 * a1 * a2 * c2 + I3))
+    m12 = (m2 * a2s**2 + m2 * a1 * a2s * c2 + I2) + (m3 * a2**2 + m3 * a1 * a2 * c2 + I3)
+    m22 = (m2 * a2s**2 + I2) + (m3 * a2**2 + I3)
+    m13 = m23 = I3
+    m33 = I3
+    return np.array([[m11, m12, m13], [m12, m22, m23], [m13, m23, m33]])
+
+
+def paper_v(theta, dtheta, p: dict) -> np.ndarray:
+    """Appendix A.1: centrifugal and Coriolis terms."""
+    s2 = np.sin(theta[1])
+    h = p["m2"] * p["a1"] * p["a2_star"] * s2 + p["m3"] * p["a1"] * p["a2"] * s2
+    d1, d2, _ = dtheta
+    v1 = -d2**2 * h - d1 * d2 * 2 * h
+    v2 = d1**2 * h
+    return np.array([v1, v2, 0.0])
+
+
+def paper_jh(theta, p: dict) -> np.ndarray:
+    """Appendix A.3."""
+    a1, a2 = p["a1"], p["a2"]
+    t2, t3 = theta[1], theta[2]
+    s23, c23, s3, c3 = np.sin(t2 + t3), np.cos(t2 + t3), np.sin(t3), np.cos(t3)
+    return np.array([[a1 * s23 + a2 * s3, a2 * s3, 0.0],
+                     [-a1 * c23 - a2 * c3, -a2 * c3, 0.0],
+                     [-1.0, -1.0, -1.0]])
+
+
+def hand_point(theta, p: dict) -> np.ndarray:
+    """SPEC §1: p = (a1 c1 + a2 c12, a1 s1 + a2 s12)."""
+    t1, t12 = theta[0], theta[0] + theta[1]
+    return np.array([p["a1"] * np.cos(t1) + p["a2"] * np.cos(t12),
+                     p["a1"] * np.sin(t1) + p["a2"] * np.sin(t12)])
+
+
+def hand_axes(theta) -> tuple[np.ndarray, np.ndarray]:
+    """SPEC §1: x_H = (cos φ, sin φ), y_H = (sin φ, −cos φ), φ = θ1 + θ2 + θ3."""
+    phi = float(np.sum(theta))
+    return np.array([np.cos(phi), np.sin(phi)]), np.array([np.sin(phi), -np.cos(phi)])
+
+
+def lift_up(theta, b, tan_alpha):
+    """Eq. 2: z_r(θ) = (b tan α / 2)(1 − 1/(cos θ + sin θ))."""
+    return 0.5 * b * tan_alpha * (1.0 - 1.0 / (np.cos(theta) + np.sin(theta)))
+
+
+def eq3_coefficient(theta, b, tan_alpha):
+    """Eq. 3: dz_r/dθ = b tan α (cos θ − sin θ) / (2 (cos θ + sin θ)²)."""
+    return b * tan_alpha * (np.cos(theta) - np.sin(theta)) / (2.0 * (np.cos(theta) + np.sin(theta)) ** 2)
+
+
+# --------------------------------------------------------------------------------------------
+# Fixtures
+# --------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="session")
+def robot():
+    return load_robot(DEFAULT_ROBOT)
+
+
+@pytest.fixture(scope="session")
+def model(robot):
+    return ScaraModel(robot)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _default_model_first(model):
+    """Build the default model before any test runs (historical: see test_simulator_cache_follows_the_model;
+    the simulator cache is keyed by id(model), so a model built after another was freed could
+    inherit its simulator)."""
+    return model
+
+
+@pytest.fixture(scope="session")
+def pvec(robot):
+    return inertial_vector(robot)
+
+
+@pytest.fixture(scope="session")
+def params(robot):
+    return paper_params(robot)
