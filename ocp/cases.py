@@ -68,10 +68,6 @@ class Case:
     def branches(self, delta: ca.SX | ca.MX) -> ca.SX | ca.MX:
         return branch_function(self.structure)(delta, self.parameters)
 
-    def corrected(self, delta: np.ndarray) -> np.ndarray:
-        """Deflections counted in the direction of correction, s_j Δ_j."""
-        return np.asarray(delta) * self.signs
-
 
 def build_cases(task: Task) -> list[Case]:
     """The task's cases, and with `signs: all` every sign pattern of the multi-direction ones."""

@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from models.errors import InputError
 from models.parameters import check_keys, number, read_yaml
@@ -176,7 +175,3 @@ def _parse_cases(table: Any) -> tuple[CaseSpec, ...]:
             raise InputError(f"{where}: has no misalignment (dx = dy = dtheta = 0)")
         cases.append(CaseSpec(str(name), str(row.get("label", name)), factors[0], factors[1], dth))
     return tuple(cases)
-
-
-def task_yaml(task: Task) -> str:
-    return yaml.safe_dump(task.raw, sort_keys=False)
