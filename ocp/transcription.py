@@ -19,6 +19,7 @@ z by H, time by a reference time; constraints likewise.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import casadi as ca
@@ -161,8 +162,6 @@ class MinTimeTranscription:
 
     def solve(self, guess: Guess, crossing_nodes: list[int],
               v_max: float = np.inf, a_max: float = np.inf) -> Solution:
-        import time
-
         opti = self.opti
         z_s, v_s, u_s = self.scales
         big = 1e6  # "no limit", in scaled units
