@@ -106,9 +106,21 @@ class ScaraModel:
         tau = J.T @ w
         ddq = ca.solve(M, tau - V - self.K @ q - self.C @ dq)
         self.ode = ca.Function("ode", [x, w], [ca.vertcat(dq, ddq)], ["x", "w"], ["xdot"])
-        ddq_lin = ca.solve(ca.DM(self.M0), self.J0.T @ w - self.K @ q - self.C @ dq)
+        rhs_lin = self.J0.T @ w - self.K @ q - self.C @ dq
+        ddq_lin = ca.solve(ca.DM(self.M0), rhs_lin)
         self.ode_linear = ca.Function("ode_linear", [x, w], [ca.vertcat(dq, ddq_lin)],
                                       ["x", "w"], ["xdot"])
+        # The same equations in implicit form F(x, ẋ, w) = 0, without M⁻¹: what collocation
+        # needs, and far cheaper to differentiate twice than the explicit ẋ.
+        xdot = ca.SX.sym("xdot", 6)
+        self.implicit = ca.Function(
+            "implicit", [x, xdot, w],
+            [ca.vertcat(xdot[:3] - dq, M @ xdot[3:] - (tau - V - self.K @ q - self.C @ dq))],
+            ["x", "xdot", "w"], ["residual"])
+        self.implicit_linear = ca.Function(
+            "implicit_linear", [x, xdot, w],
+            [ca.vertcat(xdot[:3] - dq, self.M0 @ xdot[3:] - rhs_lin)],
+            ["x", "xdot", "w"], ["residual"])
         self.joint_torque = ca.Function("joint_torque", [x, w], [tau], ["x", "w"], ["tau"])
         self.deflection = ca.Function("deflection", [x], [ca.vertcat(self.J0 @ q, self.J0 @ dq)],
                                       ["x"], ["delta"])

@@ -20,6 +20,7 @@ from ocp.profiles import (
     constant_speed,
     crossing_check,
     export_grid,
+    limited_profile,
     make_admissible,
     min_curve,
     respond,
@@ -52,8 +53,11 @@ class Baseline:
     fine: np.ndarray                 # verification grid
     responses: list[CaseResponse]    # step responses on the fine grid
     min_curve: SampledProfile
-    constant_speed: SampledProfile
+    reference: SampledProfile        # the baseline: the min-curve, or under z-axis limits the
+                                     # largest admissible insertion below it
+    constant_speed: SampledProfile   # same crossing time as the reference
     constant_speed_violation: np.ndarray   # per case, m
+    limits: tuple[float, float] = (np.inf, np.inf)   # z-axis v_max, a_max applied
 
     @property
     def depths(self) -> np.ndarray:
@@ -64,12 +68,18 @@ class Baseline:
 
 
 def largest_profile(name: str, responses: list[CaseResponse], H: float, dt_export: float,
-                    refine: int, loads: list[LoadHistory], model: ScaraModel
+                    refine: int, loads: list[LoadHistory], model: ScaraModel, extra: float = 0.0
                     ) -> tuple[SampledProfile, MinCurve, np.ndarray, list[CaseResponse]]:
     """The min-curve of given case responses, sampled for export and made admissible under
-    linear interpolation; returns it with the responses re-simulated on the fine grid."""
+    linear interpolation; returns it with the responses re-simulated on the fine grid (which
+    reaches `extra` past the crossing)."""
     curve = min_curve(responses, H)
     t, fine = export_grid([curve.T, *curve.crossings], dt_export, refine)
+    if extra > 0.0:
+        t, fine = export_grid([curve.T, *curve.crossings, t[-1] + extra], dt_export, refine)
+    # load breakpoints join the grid (the simulation restarts there), the same for every case
+    breaks = np.concatenate([ld.t for ld in loads])
+    fine = np.unique(np.r_[fine, breaks[(breaks > fine[0]) & (breaks < fine[-1])]])
     fine_responses = [respond(model, r.case, ld, fine) for r, ld in zip(responses, loads)]
     z_fine = curve.sample(fine_responses, fine)
     z = z_fine[np.searchsorted(fine, t)]
@@ -79,20 +89,42 @@ def largest_profile(name: str, responses: list[CaseResponse], H: float, dt_expor
     return SampledProfile(name, t, z, curve.T, loads), curve, fine, fine_responses
 
 
+def limits_margin(H: float, v_max: float, a_max: float) -> float:
+    """A generous bound on how much longer than the min-curve a limited insertion may take:
+    twice the time to cover H from rest at the limits."""
+    if not (np.isfinite(v_max) or np.isfinite(a_max)):
+        return 0.0
+    return 2.0 * (np.sqrt(2.0 * H / a_max) + H / v_max)
+
+
+def limit(profile: SampledProfile, fine: np.ndarray, g: np.ndarray, depths: np.ndarray,
+          H: float, v_max: float, a_max: float) -> SampledProfile:
+    """A profile made admissible under the z-axis limits (ocp.profiles.limited_profile)."""
+    z, crossing = limited_profile(profile.t, profile.z, fine, g, depths, H, v_max, a_max)
+    return SampledProfile(f"{profile.name}_limited", profile.t, z, crossing, profile.loads)
+
+
 def plan_baseline(model: ScaraModel, cases: list[Case], dt_export: float = 1e-5,
-                  refine: int = 10) -> Baseline:
-    """Step responses of every case, the min-curve and the constant-speed profile."""
+                  refine: int = 10, v_max: float = np.inf, a_max: float = np.inf) -> Baseline:
+    """Step responses of every case, the min-curve (under z-axis limits: the largest
+    admissible insertion below it) and the constant-speed profile."""
     H = insertion_depth(cases)
     responses, crossings = step_crossings(model, cases, dt_export)
     horizon = responses[0].t[-1]
     loads = [LoadHistory.step(c.load_step, horizon) for c in cases]
     profile, curve, fine, fine_responses = largest_profile(
-        "min_curve", responses, H, dt_export, refine, loads, model)
-    const = SampledProfile("constant_speed", profile.t, constant_speed(profile.t, H, curve.T),
-                           curve.T, loads)
+        "min_curve", responses, H, dt_export, refine, loads, model,
+        extra=limits_margin(H, v_max, a_max))
     g = np.vstack([r.g for r in fine_responses])
-    viol, _ = crossing_check(fine, const.on(fine), g, np.array([c.depth for c in cases]))
+    depths = np.array([c.depth for c in cases])
+    reference = profile
+    if np.isfinite(v_max) or np.isfinite(a_max):
+        reference = limit(profile, fine, g, depths, H, v_max, a_max)
+    T = reference.crossing
+    const = SampledProfile("constant_speed", profile.t, constant_speed(profile.t, H, T), T, loads)
+    viol, _ = crossing_check(fine, const.on(fine), g, depths)
     return Baseline(cases=cases, H=H, step_crossing=crossings,
                     worst=int(np.argmax(crossings)), curve=curve, t=profile.t, fine=fine,
-                    responses=fine_responses, min_curve=profile, constant_speed=const,
-                    constant_speed_violation=viol)
+                    responses=fine_responses, min_curve=profile, reference=reference,
+                    constant_speed=const, constant_speed_violation=viol,
+                    limits=(v_max, a_max))

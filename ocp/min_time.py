@@ -13,65 +13,37 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import linprog
 
 from models.scara import ScaraModel
-from models.simulation import LoadHistory, simulator_for, state_scale
-from ocp.baseline import Baseline, SampledProfile, largest_profile
+from models.simulation import LoadHistory, state_scale
+from ocp.baseline import Baseline, SampledProfile, largest_profile, limit, limits_margin
 from ocp.cases import Case
-from ocp.profiles import respond
-from ocp.transcription import Guess, MinTimeTranscription, ShootingCase, Solution
+from ocp.profiles import insertion_below, respond
+from ocp.transcription import CollocatedCase, Guess, MinTimeTranscription, Solution
 
 ACCEPT = 1e-6  # an optimum this close above T_min counts as equal (discretisation)
+CERTIFY = 1e-5  # the NLP's T within this below T_min certifies the baseline (its resolution:
+                # the linearised transcription's T differs from the exact one by 5e-6)
+SNAP = 1e-6    # loads this close to a bound (relative to the range) are on it
 
 
-def shooting_cases(model: ScaraModel, cases: list[Case], linear: bool = False
-                   ) -> list[ShootingCase]:
-    """Each case as the transcription sees it: robot ODE, load bounds, Eq. 4 branches of x."""
-    ode = model.ode_linear if linear else model.ode
+def collocated_cases(model: ScaraModel, cases: list[Case], linear: bool = False
+                     ) -> list[CollocatedCase]:
+    """Each case as the transcription sees it: the robot's implicit ODE, load bounds and
+    the Eq. 4 branches as functions of the state."""
+    implicit = model.implicit_linear if linear else model.implicit
     x = ca.SX.sym("x", 6)
     delta = ca.DM(model.J0) @ x[:3]
+    x_scale = state_scale(model)
+    # residual scales: joint rates for the kinematic rows, spring torques for the dynamic ones
+    residual_scale = np.r_[x_scale[3:], np.diag(model.K) * x_scale[:3]]
     out = []
     for c in cases:
         lo, hi = c.load_bounds
         branches = ca.Function(f"branches_{c.name}", [x], [c.branches(delta)])
-        out.append(ShootingCase(c.name, ode, np.zeros(6), state_scale(model), lo, hi,
-                                branches, c.depth))
+        out.append(CollocatedCase(c.name, implicit, np.zeros(6), x_scale, residual_scale,
+                                  lo, hi, branches, c.depth))
     return out
-
-
-def insertion_guess(t: np.ndarray, z_cap: np.ndarray, H: float, v_max: float = np.inf,
-                    a_max: float = np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The largest double-integrator insertion on a grid below z_cap that ends at H (an LP).
-
-    Maximises Σ z_k subject to z_k ≤ z_cap_k (k < N), z_N = H, z_0 = v_0 = 0, v ≥ 0 and the
-    exact double-integrator update with piecewise-constant acceleration.
-    """
-    N = len(t) - 1
-    h = t[1] - t[0]
-    T = t[-1]
-    zs, vs, us = H, H / T, H / T**2                 # scaled to order one
-    nz, nv = N + 1, N + 1
-    n = nz + nv + N
-    A, b = [], []
-    for k in range(N):
-        row = np.zeros(n)
-        row[k + 1], row[k], row[nz + k], row[nz + nv + k] = zs, -zs, -h * vs, -h**2 / 2 * us
-        A.append(row)
-        b.append(0.0)
-        row = np.zeros(n)
-        row[nz + k + 1], row[nz + k], row[nz + nv + k] = vs, -vs, -h * us
-        A.append(row)
-        b.append(0.0)
-    bounds = [(0.0, 0.0)] + [(0.0, cap / zs) for cap in z_cap[1:-1]] + [(1.0, 1.0)]
-    bounds += [(0.0, 0.0)] + [(0.0, min(v_max / vs, 1e9))] * N
-    bounds += [(-min(a_max / us, 1e9), min(a_max / us, 1e9))] * N
-    cost = np.r_[-np.ones(nz), np.zeros(nv + N)]
-    res = linprog(cost, A_eq=np.array(A), b_eq=np.array(b), bounds=bounds, method="highs")
-    if not res.success:
-        raise RuntimeError(f"no double-integrator insertion below the baseline: {res.message}")
-    x = res.x
-    return x[:nz] * zs, x[nz:nz + nv] * vs, x[nz + nv:] * us
 
 
 @dataclass
@@ -81,7 +53,8 @@ class MinTimeResult:
     loads: list[LoadHistory]         # per case, the optimal loads
     T_nlp: float                     # the transcription's end time
     crossing: float                  # the handed-out profile's crossing time
-    fallback: bool
+    fallback: bool                   # IPOPT failed or did worse: the baseline is returned
+    certified: bool                  # IPOPT confirmed the baseline optimal: it is returned
     status: str
     build_s: float
     solve_s: float
@@ -91,57 +64,94 @@ class MinTimePlanner:
     """Builds the NLP once for a robot and a case table; `plan` solves it from a baseline."""
 
     def __init__(self, model: ScaraModel, cases: list[Case], H: float, T_ref: float,
-                 N: int = 100, substeps: int = 4, linear: bool = False):
+                 N: int = 100, degree: int = 2, linear: bool = False):
         start = time.perf_counter()
         self.model, self.cases, self.N, self.linear = model, cases, N, linear
-        self.shooting = shooting_cases(model, cases, linear)
-        self.nlp = MinTimeTranscription(self.shooting, H, T_ref, N, substeps)
+        self.collocated = collocated_cases(model, cases, linear)
+        self.nlp = MinTimeTranscription(self.collocated, H, T_ref, N, degree)
         self.H = H
         self.build_s = time.perf_counter() - start
 
     def guess(self, baseline: Baseline, v_max: float, a_max: float) -> tuple[Guess, list[int]]:
-        """The baseline on the NLP grid: step loads, their responses, an insertion below the
-        min-curve; and the node at which each case crosses."""
-        T = baseline.curve.T
+        """The baseline on the NLP grid: step loads, their responses, the largest insertion
+        below the baseline profile; and the node at which each case crosses."""
+        T = baseline.reference.crossing
         t = np.linspace(0.0, T, self.N + 1)
-        z, v, u = insertion_guess(t, baseline.min_curve.on(t), self.H, v_max, a_max)
-        sim = simulator_for(self.model, self.linear)
-        x, w = [], []
-        for c in self.cases:
-            loads = LoadHistory.step(c.load_step, T)
-            x.append(sim.simulate(np.zeros(6), loads, t).x)
+        found = insertion_below(t, baseline.reference.on(t), self.H, v_max, a_max)
+        if found is None:
+            raise RuntimeError("no insertion on the NLP grid below the baseline")
+        z, v, u = found
+        t_inner = self.nlp.collocation_times(T)
+        x, x_inner, w = [], [], []
+        for c, r in zip(self.cases, baseline.responses):
+            # the step responses, already simulated on the fine grid, read between samples
+            states = r.response
+            x.append(np.column_stack([np.interp(t, states.t, s) for s in states.x.T]))
+            x_inner.append(np.stack([np.interp(t_inner, states.t, s) for s in states.x.T], -1))
             w.append(np.repeat(c.load_step[None, :], self.N, axis=0))
         nodes = [int(np.flatnonzero(z >= c.depth * (1 - 1e-12))[0]) for c in self.cases]
-        return Guess(T=T, z=z, v=v, u=u, x=x, w=w), nodes
+        return Guess(T=T, z=z, v=v, u=u, x=x, x_inner=x_inner, w=w), nodes
 
-    def plan(self, baseline: Baseline, v_max: float = np.inf, a_max: float = np.inf,
-             dt_export: float = 1e-5, refine: int = 10) -> MinTimeResult:
+    def optimal_loads(self, sol: Solution) -> list[LoadHistory]:
+        """The NLP's loads as histories, snapped onto their bounds where IPOPT's interior
+        point leaves them a hair inside (1e-6 of the range: 25 µN on 25 N)."""
+        tk = np.linspace(0.0, sol.T, self.N + 1)
+        out = []
+        for c, w in zip(self.cases, sol.w):
+            lo, hi = c.load_bounds
+            span = np.maximum(hi - lo, 1e-300)
+            w = np.clip(w, lo, hi)
+            w = np.where(np.abs(w - hi) <= SNAP * span, hi, w)
+            w = np.where(np.abs(w - lo) <= SNAP * span, lo, w)
+            if np.all(w == w[0]):
+                out.append(LoadHistory.step(w[0], sol.T))
+            else:
+                out.append(LoadHistory(tk, w))
+        return out
+
+    def plan(self, baseline: Baseline, dt_export: float = 1e-5, refine: int = 10
+             ) -> MinTimeResult:
+        """Solve from the baseline (under its z-axis limits) and hand out the largest
+        admissible profile for the optimal loads; fall back to the baseline if IPOPT fails
+        or that profile is not faster."""
         start = time.perf_counter()
+        v_max, a_max = baseline.limits
         guess, nodes = self.guess(baseline, v_max, a_max)
         sol = self.nlp.solve(guess, nodes, v_max, a_max)
-        T_min = baseline.curve.T
-        fallback, status = False, sol.status
-        profile, loads, crossing = baseline.min_curve, baseline.min_curve.loads, T_min
-        if sol.success:
-            tk = np.linspace(0.0, sol.T, self.N + 1)
-            opt_loads = []
-            for c, w in zip(self.cases, sol.w):
-                lo, hi = c.load_bounds
-                opt_loads.append(LoadHistory(tk, np.clip(w, lo, hi)))
-            horizon = 1.25 * max(sol.T, T_min)
+        T_base = baseline.reference.crossing
+        fallback, certified, status = False, False, sol.status
+        profile, crossing = baseline.reference, T_base
+        if sol.success and sol.T >= T_base * (1 - CERTIFY):
+            # The optimiser cannot beat the baseline by more than the transcription resolves:
+            # the step loads are optimal, and the baseline's profile is the answer. (Any
+            # loads of the non-binding cases would be optimal too; IPOPT's are arbitrary.)
+            certified = True
+            status = f"{sol.status}; the baseline is optimal to {CERTIFY:g}"
+        elif sol.success:
+            loads = self.optimal_loads(sol)
+            extra = limits_margin(self.H, v_max, a_max)
+            horizon = 1.25 * max(sol.T, T_base) + extra
             grid = np.linspace(0.0, horizon, int(np.ceil(horizon / dt_export)) + 1)
-            responses = [respond(self.model, c, ld, grid) for c, ld in zip(self.cases, opt_loads)]
-            candidate, curve, _, _ = largest_profile("optimal", responses, self.H, dt_export,
-                                                     refine, opt_loads, self.model)
-            if curve.T <= T_min * (1 + ACCEPT):
-                profile, loads, crossing = candidate, opt_loads, curve.T
+            responses = [respond(self.model, c, ld, grid) for c, ld in zip(self.cases, loads)]
+            candidate, _, fine, fine_responses = largest_profile(
+                "optimal", responses, self.H, dt_export, refine, loads, self.model, extra)
+            if np.isfinite(v_max) or np.isfinite(a_max):
+                g = np.vstack([r.g for r in fine_responses])
+                depths = np.array([c.depth for c in self.cases])
+                candidate = limit(candidate, fine, g, depths, self.H, v_max, a_max)
+            if candidate.crossing <= T_base * (1 + ACCEPT):
+                profile, crossing = candidate, candidate.crossing
             else:
                 fallback = True
                 status = (f"{sol.status}; the optimal loads' profile crosses at "
-                          f"{curve.T * 1e3:.6f} ms > T_min: baseline returned")
+                          f"{candidate.crossing * 1e3:.6f} ms > the baseline's: baseline returned")
         else:
             fallback = True
             status = f"{sol.status}: IPOPT failed, baseline returned"
-        return MinTimeResult(solution=sol, profile=profile, loads=loads, T_nlp=sol.T,
-                             crossing=crossing, fallback=fallback, status=status,
+        if fallback or certified:
+            profile = SampledProfile("optimal", profile.t, profile.z, profile.crossing,
+                                     profile.loads)
+        return MinTimeResult(solution=sol, profile=profile, loads=profile.loads, T_nlp=sol.T,
+                             crossing=crossing, fallback=fallback, certified=certified,
+                             status=status,
                              build_s=self.build_s, solve_s=time.perf_counter() - start)

@@ -16,6 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import linprog
+from scipy.sparse import coo_matrix
 
 from models.errors import InfeasibleError
 from models.scara import ScaraModel
@@ -256,3 +258,80 @@ def make_admissible(t: np.ndarray, z: np.ndarray, fine: np.ndarray, g_fine: np.n
         z -= lower
         z = np.maximum(np.minimum.accumulate(z[::-1])[::-1], 0.0)
     raise RuntimeError("could not make the sampled profile admissible")
+
+
+def insertion_below(t: np.ndarray, z_cap: np.ndarray, H: float, v_max: float = np.inf,
+                    a_max: float = np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The largest double-integrator insertion on a grid below z_cap that ends at H (an LP),
+    or None if there is none.
+
+    Maximises Σ z_k subject to z_k ≤ z_cap_k (0 < k < N), z_N = H, z_0 = v_0 = 0,
+    0 ≤ v ≤ v_max, |u| ≤ a_max and the exact double-integrator update with
+    piecewise-constant acceleration u_k on [t_k, t_k+1].
+    """
+    N = len(t) - 1
+    h = np.diff(t)
+    T = t[-1]
+    zs, vs, us = H, H / T, H / T**2                 # scaled to order one
+    iz, iv, iu = np.arange(N + 1), N + 1 + np.arange(N + 1), 2 * (N + 1) + np.arange(N)
+    k = np.arange(N)
+    # z_{k+1} − z_k − h v_k − h²/2 u_k = 0 and v_{k+1} − v_k − h u_k = 0, scaled
+    rows = np.r_[k, k, k, k, N + k, N + k, N + k]
+    cols = np.r_[iz[k + 1], iz[k], iv[k], iu[k], iv[k + 1], iv[k], iu[k]]
+    vals = np.r_[np.full(N, zs), np.full(N, -zs), -h * vs, -h**2 / 2 * us,
+                 np.full(N, vs), np.full(N, -vs), -h * us]
+    A = coo_matrix((vals, (rows, cols)), shape=(2 * N, 3 * N + 2)).tocsr()
+    big = 1e9
+    bounds = np.array([(0.0, 0.0)] + [(0.0, max(c, 0.0) / zs) for c in z_cap[1:-1]]
+                      + [(1.0, 1.0)] + [(0.0, 0.0)] + [(0.0, min(v_max / vs, big))] * N
+                      + [(-min(a_max / us, big), min(a_max / us, big))] * N)
+    cost = np.r_[-np.ones(N + 1), np.zeros(2 * N + 1)]
+    res = linprog(cost, A_eq=A, b_eq=np.zeros(2 * N), bounds=bounds, method="highs")
+    if not res.success:
+        return None
+    x = res.x
+    return x[iz] * zs, x[iv] * vs, x[iu] * us
+
+
+def limited_profile(t: np.ndarray, z_cap: np.ndarray, fine: np.ndarray, g_fine: np.ndarray,
+                    depths: np.ndarray, H: float, v_max: float, a_max: float,
+                    tol: float = 1e-13, max_iter: int = 50) -> tuple[np.ndarray, float]:
+    """The baseline under z-axis limits: the earliest-crossing double integrator below z_cap,
+    the largest one (in Σ z_k) among those, made to obey the crossing rule on `fine`.
+
+    Below the min-curve is not enough: a slower insertion keeps a case constraining longer,
+    where its curve may lie below the min-curve. So the caps are lowered where the check
+    fails and the LP is solved again. Returns the samples and the crossing time.
+    """
+    cap = np.minimum(z_cap, H)
+    for _ in range(max_iter):
+        reach = np.flatnonzero(cap >= H * (1 - 1e-12))
+        lo = int(reach[0]) if reach.size else len(t) - 1
+        if insertion_below(t, np.r_[cap[:-1], H], H, v_max, a_max) is None:
+            raise InfeasibleError(
+                f"the z-axis limits (v_max {v_max:g} m/s, a_max {a_max:g} m/s²) cannot reach "
+                f"H = {H * 1e6:.3f} µm below the min-curve within {t[-1] * 1e3:.3f} ms")
+        hi = len(t) - 1
+        while lo < hi:  # the first end sample at which the LP is feasible
+            mid = (lo + hi) // 2
+            if insertion_below(t[:mid + 1], cap[:mid + 1], H, v_max, a_max) is None:
+                lo = mid + 1
+            else:
+                hi = mid
+        z, _, _ = insertion_below(t[:lo + 1], cap[:lo + 1], H, v_max, a_max)
+        z = np.r_[z, np.full(len(t) - lo - 1, H)]
+        zf = np.interp(fine, t, z)
+        excess = np.zeros(len(fine))
+        for i, h in enumerate(depths):
+            above = np.flatnonzero(zf >= h)
+            k = above[0] if above.size else len(fine) - 1
+            excess[:k + 1] = np.maximum(excess[:k + 1], np.minimum(zf[:k + 1], h) - g_fine[i, :k + 1])
+        bad = np.flatnonzero(excess > tol)
+        if bad.size == 0:
+            return z, float(t[lo])
+        # lower the caps of both samples around every cut by its excess
+        left = np.clip(np.searchsorted(t, fine[bad], side="right") - 1, 0, len(t) - 2)
+        for j, e in zip(left, excess[bad]):
+            cap[j] = min(cap[j], z[j] - e)
+            cap[j + 1] = min(cap[j + 1], z[j + 1] - e)
+    raise RuntimeError("could not make the limited profile obey the crossing rule")

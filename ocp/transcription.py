@@ -1,20 +1,26 @@
-"""Minimum-time multiple shooting for several systems sharing one insertion z(t).
+"""Minimum-time direct collocation for several systems sharing one insertion z(t).
 
-This module knows nothing of robots or chamfers. Each `ShootingCase` brings an ODE
-ẋ = f(x, w), its start state, load bounds and "branches" b(x): smooth pieces whose minimum
-is the allowable insertion. The transcription imposes, on a grid t_k = k T/N:
+This module knows nothing of robots or chamfers. Each `CollocatedCase` brings an implicit
+ODE F(x, ẋ, w) = 0, its start state, load bounds and "branches" b(x): smooth pieces whose
+minimum is the allowable insertion. The transcription imposes, on a grid t_k = k T/N:
 
     shared insertion  z_{k+1} = z_k + h v_k + h²/2 u_k,  v_{k+1} = v_k + h u_k  (double
-                      integrator, u piecewise constant), z_0 = v_0 = 0, v ≥ 0, z_N = H
-    every case        x_{k+1} = RK4(x_k, w_k, h) with `substeps` steps, x_0 given,
-                      w_k within its bounds (piecewise constant)
+                      integrator, u piecewise constant), z_0 = v_0 = 0, v ≥ 0, z_N = H,
+                      v ≤ v_max, |u| ≤ a_max
+    every case        Radau IIA collocation of degree d on each interval (order 2d − 1 at
+                      the nodes), F = 0 at the collocation points, x_0 given, w_k within
+                      its bounds (piecewise constant)
     crossing rule     z_k ≤ b(x_k) at the nodes before the case's crossing node κ, and at
                       κ: h ≤ b(x_κ), z_κ ≥ h (the case is in the hole, SPEC §5)
     objective         min T
 
+Why implicit collocation: the robot's explicit ẋ contains M(θ)⁻¹, and an explicit
+integrator step composes it several times; the exact Hessian of such a step is two orders of
+magnitude larger than that of F, which is linear in ẋ.
+
 The crossing nodes enter as parameters (0/1 masks), so one build serves every solve.
-Everything is scaled to order one: states by their typical size, loads by their bound,
-z by H, time by a reference time; constraints likewise.
+Everything is scaled to order one: states by their typical size, residuals by theirs, loads
+by their bound, z by H, time by a reference time.
 """
 
 from __future__ import annotations
@@ -26,29 +32,31 @@ import casadi as ca
 import numpy as np
 
 IPOPT_OPTIONS = {
-    # Start at the feasible baseline: a small barrier parameter and small bound pushes keep
-    # IPOPT from first walking away from it into the interior.
+    # Start at the feasible baseline: a small barrier parameter keeps IPOPT from first
+    # walking away from it into the interior. The bound push stays moderate: pushing the
+    # slacks to 1e-9 (a true warm start) makes the KKT systems so ill-conditioned that
+    # MUMPS's pivoting costs ten times more per iteration.
     "ipopt.mu_init": 1e-6,
-    "ipopt.warm_start_init_point": "yes",
-    "ipopt.warm_start_bound_push": 1e-9,
-    "ipopt.warm_start_slack_bound_push": 1e-9,
-    "ipopt.warm_start_mult_bound_push": 1e-9,
-    "ipopt.bound_push": 1e-9,
-    "ipopt.tol": 1e-10,
+    "ipopt.bound_push": 1e-5,
+    "ipopt.tol": 1e-8,         # on T/T_ref: far below the 1e-5 that certifies the baseline
     "ipopt.constr_viol_tol": 1e-10,
-    "ipopt.max_iter": 1000,
+    "ipopt.max_iter": 500,
     "ipopt.print_level": 0,
     "ipopt.sb": "yes",
     "print_time": False,
+    # Not expanded to one scalar graph: forming the exact Hessian of that graph (5 M
+    # instructions for the nonlinear robot, N = 50) takes longer than the whole solve in MX.
+    "expand": False,
 }
 
 
 @dataclass
-class ShootingCase:
+class CollocatedCase:
     name: str
-    ode: ca.Function          # (x, w) -> ẋ, physical units
+    implicit: ca.Function     # (x, ẋ, w) -> F, physical units; the ODE is F = 0
     x0: np.ndarray
     x_scale: np.ndarray
+    residual_scale: np.ndarray
     w_lower: np.ndarray
     w_upper: np.ndarray
     branches: ca.Function     # x -> allowable-insertion pieces, m
@@ -61,7 +69,8 @@ class Guess:
     z: np.ndarray             # (N+1,)
     v: np.ndarray             # (N+1,)
     u: np.ndarray             # (N,)
-    x: list[np.ndarray]       # per case (N+1, n_x)
+    x: list[np.ndarray]       # per case, states at the nodes (N+1, n_x)
+    x_inner: list[np.ndarray]  # per case, at the inner collocation points (N, d−1, n_x)
     w: list[np.ndarray]       # per case (N, n_w)
 
 
@@ -73,68 +82,105 @@ class Solution(Guess):
     solve_s: float = 0.0
 
 
-def rk4_step(ode: ca.Function, substeps: int) -> ca.Function:
-    """x(t+h) under a constant load by `substeps` classical Runge–Kutta steps."""
-    x = ca.SX.sym("x", ode.size1_in(0))  # SX: the step and its derivatives stay scalar graphs
-    w = ca.SX.sym("w", ode.size1_in(1))
+def radau_points(degree: int) -> np.ndarray:
+    """The collocation points τ_1..τ_d in (0, 1] (τ_d = 1)."""
+    return np.array(ca.collocation_points(degree, "radau"))
+
+
+def collocation_residual(implicit: ca.Function, degree: int, x_scale: np.ndarray,
+                         residual_scale: np.ndarray) -> ca.Function:
+    """F at the d collocation points of one interval, scaled; inputs scaled too.
+
+    (xk, inner, xnext, w, h) -> (n_x, d): the interval's start, its d − 1 inner points and its
+    end (the last Radau point), the load and the interval length.
+    """
+    n_x, n_w = implicit.size1_in(0), implicit.size1_in(2)
+    tau = np.r_[0.0, radau_points(degree)]
+    # D[r, j]: derivative at τ_j of the Lagrange polynomial that is 1 at τ_r
+    D = np.zeros((degree + 1, degree + 1))
+    for r in range(degree + 1):
+        basis = np.poly1d([1.0])
+        for s in range(degree + 1):
+            if s != r:
+                basis *= np.poly1d([1.0, -tau[s]]) / (tau[r] - tau[s])
+        D[r] = np.polyder(basis)(tau)
+    xk = ca.SX.sym("xk", n_x)
+    inner = ca.SX.sym("inner", n_x, degree - 1)
+    xnext = ca.SX.sym("xnext", n_x)
+    w = ca.SX.sym("w", n_w)
     h = ca.SX.sym("h")
-    dt = h / substeps
-    xk = x
-    for _ in range(substeps):
-        k1 = ode(xk, w)
-        k2 = ode(xk + dt / 2 * k1, w)
-        k3 = ode(xk + dt / 2 * k2, w)
-        k4 = ode(xk + dt * k3, w)
-        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("rk4", [x, w, h], [xk], ["x", "w", "h"], ["xf"])
+    S = ca.DM(x_scale)
+    P = ca.horzcat(xk, inner, xnext) * ca.repmat(S, 1, degree + 1)   # physical states
+    res = []
+    for j in range(1, degree + 1):
+        xdot = P @ ca.DM(D[:, j]) / h
+        res.append(implicit(P[:, j], xdot, w) / ca.DM(residual_scale))
+    return ca.Function("collocation", [xk, inner, xnext, w, h], [ca.horzcat(*res)],
+                       ["xk", "inner", "xnext", "w", "h"], ["residual"])
 
 
 class MinTimeTranscription:
     """The NLP, built once; `solve` takes a guess, crossing nodes and z-axis limits."""
 
-    def __init__(self, cases: list[ShootingCase], H: float, T_ref: float, N: int = 100,
-                 substeps: int = 4, options: dict | None = None):
-        self.cases, self.H, self.N, self.T_ref = cases, H, N, T_ref
+    def __init__(self, cases: list[CollocatedCase], H: float, T_ref: float, N: int = 100,
+                 degree: int = 2, options: dict | None = None):
+        self.cases, self.H, self.N, self.T_ref, self.degree = cases, H, N, T_ref, degree
+        self.tau = radau_points(degree)
         opti = ca.Opti()
         self.opti = opti
-        Ts = opti.variable()
-        T = Ts * T_ref
-        h = T / N
+
+        # variables of the shared insertion, scaled: z by H, time by T_ref
+        # the interval length as one variable per interval, chained equal: a single T would
+        # be a dense column of the constraint Jacobian and a dense row of the Hessian
+        Hs = opti.variable(1, N)
+        Ts = Hs[0]            # T / T_ref
+        h = Hs * (T_ref / N)
         z_s, v_s, u_s = H, H / T_ref, H / T_ref**2
         self.scales = (z_s, v_s, u_s)
         Z, V, U = opti.variable(N + 1), opti.variable(N + 1), opti.variable(N)
         z, v, u = Z * z_s, V * v_s, U * u_s
+
+        # objective
         opti.minimize(Ts)
+
+        # insertion dynamics and limits
         opti.subject_to(opti.bounded(0.05, Ts, 20.0))
+        opti.subject_to(Hs[1:] == Hs[:-1])
         opti.subject_to([Z[0] == 0, V[0] == 0, Z[N] == 1.0])
-        opti.subject_to((z[1:] - z[:-1] - h * v[:-1] - h**2 / 2 * u) / z_s == 0)
-        opti.subject_to((v[1:] - v[:-1] - h * u) / v_s == 0)
+        opti.subject_to((z[1:] - z[:-1] - h.T * v[:-1] - h.T**2 / 2 * u) / z_s == 0)
+        opti.subject_to((v[1:] - v[:-1] - h.T * u) / v_s == 0)
         opti.subject_to(V >= 0)
         self.v_max = opti.parameter()
         self.a_max = opti.parameter()
         opti.subject_to(V <= self.v_max / v_s)
         opti.subject_to(opti.bounded(-self.a_max / u_s, U, self.a_max / u_s))
 
-        steps: dict[int, ca.Function] = {}
-        self.X, self.W, self.before, self.at, self.select = [], [], [], [], []
+        # every case: its dynamics, load bounds and crossing rule
+        built: dict[tuple, ca.Function] = {}
+        self.X, self.Xi, self.W, self.before, self.at, self.select = [], [], [], [], [], []
         for c in cases:
-            n_x = c.ode.size1_in(0)
-            step = steps.setdefault(id(c.ode), rk4_step(c.ode, substeps).map(N))
+            n_x = c.implicit.size1_in(0)
+            key = (id(c.implicit), tuple(c.x_scale), tuple(c.residual_scale))
+            if key not in built:
+                built[key] = collocation_residual(c.implicit, degree, c.x_scale,
+                                                  c.residual_scale).map(N)
+            residual = built[key]
             # decision variables only for the loads that act; the others are fixed at 0
             free = np.flatnonzero(c.w_upper > c.w_lower)
             w_scale = np.maximum(np.abs(c.w_lower), np.abs(c.w_upper))[free]
-            select = np.zeros((c.ode.size1_in(1), len(free)))
+            select = np.zeros((c.implicit.size1_in(2), len(free)))
             select[free, np.arange(len(free))] = w_scale
-            Xs, Ws = opti.variable(n_x, N + 1), opti.variable(len(free), N)
-            S = ca.DM(c.x_scale)
-            x = ca.repmat(S, 1, N + 1) * Xs
-            w = ca.DM(select) @ Ws
+            Xs = opti.variable(n_x, N + 1)
+            Xi = opti.variable(n_x, (degree - 1) * N)
+            Ws = opti.variable(len(free), N)
             opti.subject_to(Xs[:, 0] == c.x0 / c.x_scale)
-            xnext = step(x[:, :-1], w, ca.repmat(h, 1, N))
-            opti.subject_to(ca.vec((x[:, 1:] - xnext) / ca.repmat(S, 1, N)) == 0)
+            R = residual(Xs[:, :-1], Xi, Xs[:, 1:], ca.DM(select) @ Ws, h)
+            opti.subject_to(ca.vec(R) == 0)
             lo = np.repeat(c.w_lower[free] / w_scale, N)
             hi = np.repeat(c.w_upper[free] / w_scale, N)
             opti.subject_to(opti.bounded(lo, ca.vec(Ws.T), hi))
+
+            x = ca.repmat(ca.DM(c.x_scale), 1, N + 1) * Xs
             b = c.branches.map(N + 1)(x) / H          # (n_branches, N+1), scaled by H
             before, at = opti.parameter(1, N + 1), opti.parameter(1, N + 1)
             zrow = ca.repmat(Z.T, b.shape[0], 1)
@@ -143,12 +189,18 @@ class MinTimeTranscription:
             opti.subject_to(ca.vec(ca.repmat(at, b.shape[0], 1) * (hs - b)) <= 0)
             opti.subject_to(ca.vec(at * (hs - Z.T)) <= 0)
             self.X.append(Xs)
+            self.Xi.append(Xi)
             self.W.append(Ws)
             self.before.append(before)
             self.at.append(at)
             self.select.append(select)
-        self.Ts, self.Z, self.V, self.U = Ts, Z, V, U
+        self.Ts, self.Hs, self.Z, self.V, self.U = Ts, Hs, Z, V, U
         opti.solver("ipopt", {**IPOPT_OPTIONS, **(options or {})})
+
+    def collocation_times(self, T: float) -> np.ndarray:
+        """The inner collocation times, (N, d − 1)."""
+        h = T / self.N
+        return (np.arange(self.N)[:, None] + self.tau[None, :-1]) * h
 
     def crossing_masks(self, nodes: list[int]) -> list[tuple[np.ndarray, np.ndarray]]:
         masks = []
@@ -162,7 +214,7 @@ class MinTimeTranscription:
 
     def solve(self, guess: Guess, crossing_nodes: list[int],
               v_max: float = np.inf, a_max: float = np.inf) -> Solution:
-        opti = self.opti
+        opti, N, d = self.opti, self.N, self.degree
         z_s, v_s, u_s = self.scales
         big = 1e6  # "no limit", in scaled units
         opti.set_value(self.v_max, min(v_max, big * v_s))
@@ -170,12 +222,14 @@ class MinTimeTranscription:
         for (before, at), pb, pa in zip(self.crossing_masks(crossing_nodes), self.before, self.at):
             opti.set_value(pb, before[None, :])
             opti.set_value(pa, at[None, :])
-        opti.set_initial(self.Ts, guess.T / self.T_ref)
+        opti.set_initial(self.Hs, np.full((1, N), guess.T / self.T_ref))
         opti.set_initial(self.Z, guess.z / z_s)
         opti.set_initial(self.V, guess.v / v_s)
         opti.set_initial(self.U, guess.u / u_s)
-        for c, Xs, Ws, sel, x, w in zip(self.cases, self.X, self.W, self.select, guess.x, guess.w):
+        for c, Xs, Xi, Ws, sel, x, xi, w in zip(self.cases, self.X, self.Xi, self.W, self.select,
+                                                 guess.x, guess.x_inner, guess.w):
             opti.set_initial(Xs, (x / c.x_scale).T)
+            opti.set_initial(Xi, (xi / c.x_scale).reshape(N * (d - 1), -1).T)
             opti.set_initial(Ws, np.linalg.pinv(sel) @ w.T)
         start = time.perf_counter()
         try:
@@ -187,13 +241,21 @@ class MinTimeTranscription:
         elapsed = time.perf_counter() - start
         stats = opti.stats()
         value = sol.value
+
+        def states(c: CollocatedCase, Xs: ca.MX, Xi: ca.MX) -> tuple[np.ndarray, np.ndarray]:
+            nodes = np.array(value(Xs)).T * c.x_scale
+            inner = np.array(value(Xi)).T.reshape(N, d - 1, -1) * c.x_scale
+            return nodes, inner
+
+        x, x_inner = zip(*(states(c, Xs, Xi) for c, Xs, Xi in zip(self.cases, self.X, self.Xi)))
         return Solution(
             T=float(value(self.Ts)) * self.T_ref,
             z=np.array(value(self.Z)).ravel() * z_s,
             v=np.array(value(self.V)).ravel() * v_s,
             u=np.array(value(self.U)).ravel() * u_s,
-            x=[np.array(value(Xs)).T * c.x_scale for c, Xs in zip(self.cases, self.X)],
-            w=[(sel @ np.array(value(Ws)).reshape(sel.shape[1], self.N)).T
+            x=list(x),
+            x_inner=list(x_inner),
+            w=[(sel @ np.array(value(Ws)).reshape(sel.shape[1], N)).T
                for sel, Ws in zip(self.select, self.W)],
             success=success and stats.get("success", False),
             status=str(stats.get("return_status", "unknown")),

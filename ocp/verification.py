@@ -1,0 +1,99 @@
+"""Verification of a profile by an independent simulation (SPEC §5).
+
+The profile is read back as it is exported (samples, linear interpolation in between, as a
+robot controller would follow it); every case is re-simulated under its loads with scipy's
+DOP853 (an explicit 8th-order Runge–Kutta, independent of the CVODES/BDF integrator that
+planned it) on a grid `refine` times finer than the samples; the crossing rule and the load
+bounds are checked there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from models.scara import ScaraModel
+from models.simulation import LoadHistory, state_scale
+from ocp.baseline import SampledProfile
+from ocp.cases import Case
+from ocp.profiles import crossing_check
+
+RTOL = 1e-10
+ATOL = 1e-12  # on states scaled to order one
+
+
+@dataclass
+class Verification:
+    profile: str
+    violation: np.ndarray        # per case, the largest excess of min(z, h_i) over g_i, m
+    crossing: np.ndarray         # per case, the first fine-grid time with z ≥ h_i, s
+    load_violation: np.ndarray   # per case, the largest excursion outside the load bounds
+    grid_points: int
+
+    @property
+    def max_violation(self) -> float:
+        return float(max(self.violation.max(), 0.0))
+
+    @property
+    def max_load_violation(self) -> float:
+        return float(self.load_violation.max())
+
+
+def fine_grid(t: np.ndarray, refine: int) -> np.ndarray:
+    """Each sample interval of t split into `refine` equal parts."""
+    parts = [np.linspace(a, b, refine + 1)[:-1] for a, b in zip(t[:-1], t[1:])]
+    return np.r_[np.concatenate(parts), t[-1]]
+
+
+def simulate_dop853(model: ScaraModel, loads: LoadHistory, t: np.ndarray) -> np.ndarray:
+    """States at t of the nonlinear robot at rest at θ0 under piecewise-constant loads,
+    integrated piece by piece (a load jump is a restart, not a step across)."""
+    S = state_scale(model)
+    ode = model.ode
+    x = np.empty((len(t), 6))
+    x[0] = 0.0
+    breaks = np.unique(np.r_[t[0], loads.t[(loads.t > t[0]) & (loads.t < t[-1])], t[-1]])
+    state = np.zeros(6)
+    for a, b in zip(breaks[:-1], breaks[1:]):
+        w = loads.at(a)
+        inside = (t > a) & (t <= b)
+
+        def rhs(_s: float, xs: np.ndarray, w: np.ndarray = w) -> np.ndarray:
+            return np.array(ode(xs * S, w)).ravel() / S
+
+        sol = solve_ivp(rhs, (a, b), state / S, method="DOP853", rtol=RTOL, atol=ATOL,
+                        dense_output=True)
+        if not sol.success:
+            raise RuntimeError(f"DOP853 failed on [{a:.6g}, {b:.6g}] s: {sol.message}")
+        x[inside] = sol.sol(t[inside]).T * S   # DOP853's own 7th-order dense output
+        state = sol.y[:, -1] * S
+    return x
+
+
+def load_violation(case: Case, loads: LoadHistory) -> float:
+    """How far the loads leave [0, allowable] in the acting directions, or 0 elsewhere."""
+    lo, hi = case.load_bounds
+    return float(np.max(np.maximum(lo - loads.w, loads.w - hi).clip(min=0.0)))
+
+
+def verify(model: ScaraModel, cases: list[Case], profile: SampledProfile, refine: int = 10,
+           cache: dict | None = None) -> Verification:
+    """Re-simulate every case under the profile's loads and check the crossing rule.
+
+    `cache` keeps simulations between calls: profiles planned with the same loads (the
+    min-curve and constant speed) on the same grid are simulated once."""
+    fine = fine_grid(profile.t, refine)
+    z = profile.on(fine)
+    g = np.empty((len(cases), len(fine)))
+    cache = {} if cache is None else cache
+    for i, (case, loads) in enumerate(zip(cases, profile.loads)):
+        key = (id(loads), len(fine), fine[-1])
+        if key not in cache:
+            cache[key] = (loads, simulate_dop853(model, loads, fine))
+        delta = cache[key][1][:, :3] @ model.J0.T
+        g[i] = case.allowable_insertion(delta)
+    viol, tau = crossing_check(fine, z, g, np.array([c.depth for c in cases]))
+    loads_viol = np.array([load_violation(c, ld) for c, ld in zip(cases, profile.loads)])
+    return Verification(profile.name, viol, tau, loads_viol, len(fine))

@@ -1,0 +1,242 @@
+"""The fastest insertion through the chamfer over all misalignment cases at once (SPEC §5–6).
+
+    python -m studies.min_time --chamfer 45 [--task FILE] [--robot FILE] [-N 100]
+                               [--signs all] [--dynamics linearised|nonlinear] [--out DIR]
+
+Plans the paper's baseline (step responses, min-curve, constant speed), solves the
+minimum-time optimal control problem from it with IPOPT, verifies every reported profile by
+re-simulating all cases with an independent integrator (DOP853) on a grid 10x finer than the
+samples, prints the comparison and writes summary.yaml, profiles.csv, loads.csv and two
+figures. Exit status: 0 done, 2 bad input, 3 infeasible.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import platform
+import time
+from pathlib import Path
+
+import casadi
+import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+import scipy
+import yaml
+
+from models.errors import InputError
+from models.robot import DEFAULT_ROBOT, load_robot
+from models.scara import ScaraModel
+from ocp.baseline import Baseline, SampledProfile, plan_baseline
+from ocp.cases import Case, build_cases
+from ocp.min_time import MinTimePlanner, MinTimeResult
+from ocp.task import Task, load_task
+from ocp.verification import Verification, verify
+from studies._cli import Progress, common_arguments, run, staged_output
+from studies.cases import plot_allowable, task_arguments
+
+
+def arguments(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m studies.min_time", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    common_arguments(parser, "results/min_time")
+    task_arguments(parser)
+    parser.add_argument("-N", type=int, default=100, help="collocation intervals (default 100)")
+    parser.add_argument("--dynamics", choices=("linearised", "nonlinear"), default="linearised",
+                        help="robot model inside the optimiser (profiles are always built and "
+                             "verified with the nonlinear one; default linearised: 3x faster, "
+                             "T* within 5e-6)")
+    args = parser.parse_args(argv)
+    if args.N < 5:
+        raise InputError(f"-N: at least 5 intervals, got {args.N}")
+    if args.dt_us <= 0:
+        raise InputError(f"--dt-us: must be positive, got {args.dt_us:g}")
+    return args
+
+
+def solve(model: ScaraModel, task: Task, cases: list[Case], N: int, linear: bool,
+          dt_export: float, say: Progress) -> tuple[Baseline, MinTimeResult, dict]:
+    """Baseline, optimum and the verification of every profile reported."""
+    limits = (model.robot.v_max, model.robot.a_max) if task.z_axis_limits else (np.inf, np.inf)
+    say(f"baseline: step responses of {len(cases)} cases at chamfer "
+        f"{np.degrees(task.chamfer):g} deg" + (", z-axis limits on" if task.z_axis_limits else ""))
+    baseline = plan_baseline(model, cases, dt_export=dt_export, v_max=limits[0], a_max=limits[1])
+    say(f"optimal control problem: {len(cases)} cases x {N} intervals "
+        f"({'linearised' if linear else 'nonlinear'} robot), IPOPT")
+    planner = MinTimePlanner(model, cases, baseline.H, baseline.reference.crossing, N=N,
+                             linear=linear)
+    result = planner.plan(baseline, dt_export=dt_export)
+    say("verification: every profile re-simulated with DOP853 on a 10x finer grid")
+    profiles = [baseline.min_curve, baseline.constant_speed, result.profile]
+    if baseline.reference is not baseline.min_curve:
+        profiles.insert(1, baseline.reference)
+    cache: dict = {}
+    checks = {p.name: verify(model, cases, p, cache=cache) for p in profiles}
+    return baseline, result, checks
+
+
+def summary(task: Task, robot_path: Path, cases: list[Case], b: Baseline, r: MinTimeResult,
+            checks: dict[str, Verification], N: int, dynamics: str) -> dict:
+    def f(x: float) -> float:
+        return float(x)
+
+    ref = b.reference
+    opt = checks["optimal"]
+    out = {
+        "chamfer_deg": f(np.degrees(task.chamfer)),
+        "task": task.raw,
+        "robot": str(robot_path),
+        "cases": {
+            c.name: {
+                "label": c.label,
+                "misalignment": {"dx_m": f(c.misalignment[0]), "dy_m": f(c.misalignment[1]),
+                                 "dtheta_rad": f(c.misalignment[2])},
+                "loads": {"Fx_N": f(c.load_step[0]), "Fy_N": f(c.load_step[1]),
+                          "tau_z_Nm": f(c.load_step[2])},
+                "depth_m": f(c.depth),
+                "step_crossing_s": f(b.step_crossing[i]),
+                "overshoot_m": {k: f(v) for k, v in
+                                b.responses[i].overshoot(b.curve.crossings[i]).items()},
+                "optimal_violation_m": f(opt.violation[i]),
+            } for i, c in enumerate(cases)},
+        "worst_case": cases[b.worst].name,
+        "H_m": f(b.H),
+        "min_curve": {"crossing_s": f(b.min_curve.crossing),
+                      "max_violation_m": checks["min_curve"].max_violation},
+        "constant_speed": {"speed_m_s": f(b.H / ref.crossing), "crossing_s": f(ref.crossing),
+                           "max_violation_m": checks["constant_speed"].max_violation},
+        "optimal": {
+            "crossing_s": f(r.crossing),
+            "nlp_crossing_s": f(r.T_nlp),
+            "gain_vs_baseline": f(1.0 - r.crossing / ref.crossing),
+            "iterations": r.solution.iterations,
+            "build_s": f(r.build_s),
+            "solve_s": f(r.solution.solve_s),
+            "status": r.status,
+            "fallback": r.fallback,
+            "baseline_certified_optimal": r.certified,
+            "max_violation_m": opt.max_violation,
+            "max_load_violation": opt.max_load_violation,
+            "verification_grid_points": opt.grid_points,
+            "intervals": N,
+            "dynamics": dynamics,
+        },
+        "z_axis_limits": {"applied": task.z_axis_limits,
+                          "v_max_m_s": f(b.limits[0]) if task.z_axis_limits else None,
+                          "a_max_m_s2": f(b.limits[1]) if task.z_axis_limits else None},
+        "software": {"python": platform.python_version(), "casadi": casadi.__version__,
+                     "numpy": np.__version__, "scipy": scipy.__version__,
+                     "matplotlib": matplotlib.__version__, "pyyaml": yaml.__version__},
+    }
+    if b.reference is not b.min_curve:
+        out["limited_min_curve"] = {"crossing_s": f(ref.crossing),
+                                    "max_violation_m": checks[ref.name].max_violation}
+    return out
+
+
+def write_profiles(path: Path, profiles: list[SampledProfile]) -> None:
+    """All profiles on the union of their sample grids (each is linear between its samples,
+    so reading it there loses nothing)."""
+    t = np.unique(np.concatenate([p.t for p in profiles]))
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["t_s", *[f"z_{p.name}_m" for p in profiles]])
+        columns = [np.interp(t, p.t, p.z) for p in profiles]
+        for k, tk in enumerate(t):
+            writer.writerow([f"{tk:.9g}", *[f"{col[k]:.9g}" for col in columns]])
+
+
+def write_loads(path: Path, cases: list[Case], profile: SampledProfile) -> None:
+    """Each case's loads piece by piece (a row at every change, and one at the crossing)."""
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["t_s", "case", "Fx_N", "Fy_N", "tau_z_Nm"])
+        for c, loads in zip(cases, profile.loads):
+            starts = loads.t[:len(loads.w)]
+            for tk, w in zip(starts[starts < profile.crossing], loads.w):
+                writer.writerow([f"{tk:.9g}", c.name, *[f"{v:.9g}" for v in w]])
+            writer.writerow([f"{profile.crossing:.9g}", c.name,
+                             *[f"{v:.9g}" for v in loads.at(profile.crossing)]])
+
+
+def plot_loads(path: Path, cases: list[Case], profile: SampledProfile) -> None:
+    fig, axes = plt.subplots(3, 1, figsize=(8, 6.5), sharex=True)
+    names = ("Fx [N]", "Fy [N]", "τz [N m]")
+    t = np.linspace(0.0, profile.crossing, 2001)
+    for c, loads in zip(cases, profile.loads):
+        w = loads.at(t)
+        for j, ax in enumerate(axes):
+            if c.acting[j]:
+                ax.step(t * 1e3, w[:, j], where="post", label=c.name, lw=1.0)
+    for j, ax in enumerate(axes):
+        ax.set_ylabel(names[j])
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=4, loc="lower right")
+    axes[-1].set_xlabel("t [ms]")
+    axes[0].set_title("Optimal contact loads per case, in {H} (bounded by the allowable loads)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def print_table(cases: list[Case], b: Baseline, r: MinTimeResult,
+                checks: dict[str, Verification], N: int, dynamics: str, out: Path,
+                elapsed: float) -> None:
+    opt = checks["optimal"]
+    print(f"{'case':<6} {'label':<20} {'depth µm':>9} {'t_i ms':>10} {'τ_i opt ms':>11} "
+          f"{'viol opt m':>11}")
+    for i, c in enumerate(cases):
+        print(f"{c.name:<6} {c.label:<20} {c.depth * 1e6:9.4f} {b.step_crossing[i] * 1e3:10.6f} "
+              f"{opt.crossing[i] * 1e3:11.6f} {opt.violation[i]:11.3e}")
+    ref = b.reference
+    print(f"worst case: {cases[b.worst].name} ({cases[b.worst].label}); H = {b.H * 1e6:.4f} µm")
+    print(f"{'profile':<22} {'crossing ms':>12} {'vs baseline':>12} {'max violation m':>16}")
+    rows = [(b.min_curve.name, b.min_curve.crossing)]
+    if ref is not b.min_curve:
+        rows.append((ref.name, ref.crossing))
+    rows += [("constant_speed", ref.crossing), ("optimal", r.crossing)]
+    for name, T in rows:
+        print(f"{name:<22} {T * 1e3:12.6f} {T / ref.crossing - 1:+12.2e} "
+              f"{checks[name].max_violation:16.3e}")
+    print(f"constant speed {b.H / ref.crossing * 1e3:.3f} mm/s")
+    print(f"optimal: IPOPT {r.solution.status}, {r.solution.iterations} iterations, "
+          f"build {r.build_s:.2f} s, solve {r.solution.solve_s:.2f} s, N = {N}, {dynamics} "
+          f"robot; NLP T = {r.T_nlp * 1e3:.6f} ms ({r.T_nlp / ref.crossing - 1:+.2e})")
+    print(f"optimal: {r.status}; gain {1 - r.crossing / ref.crossing:.2e}; load-bound "
+          f"violation {opt.max_load_violation:.1e}; fallback {'yes' if r.fallback else 'no'}")
+    print(f"wrote summary.yaml, profiles.csv, loads.csv, fig_allowable_profiles.png, "
+          f"fig_optimal_loads.png to {out} ({elapsed:.1f} s)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    start = time.perf_counter()
+    args = arguments(argv)
+    say = Progress(args.quiet)
+    task = load_task(args.task, chamfer_deg=args.chamfer, signs=args.signs)
+    robot_path = args.robot or DEFAULT_ROBOT
+    model = ScaraModel(load_robot(robot_path))
+    cases = build_cases(task)
+    b, r, checks = solve(model, task, cases, args.N, args.dynamics == "linearised",
+                         args.dt_us / 1e6, say)
+    profiles = [b.min_curve, b.constant_speed, r.profile]
+    if b.reference is not b.min_curve:
+        profiles.insert(1, b.reference)
+    with staged_output(args.out) as out:
+        data = summary(task, robot_path, cases, b, r, checks, args.N, args.dynamics)
+        (out / "summary.yaml").write_text(yaml.safe_dump(data, sort_keys=False,
+                                                         allow_unicode=True))
+        write_profiles(out / "profiles.csv", profiles)
+        write_loads(out / "loads.csv", cases, r.profile)
+        plot_allowable(out / "fig_allowable_profiles.png", b,
+                       {p.name: p.on(b.t) for p in profiles},
+                       title="Allowable insertion of every case and the profiles")
+        plot_loads(out / "fig_optimal_loads.png", cases, r.profile)
+    if not args.quiet:
+        print_table(cases, b, r, checks, args.N, args.dynamics, args.out,
+                    time.perf_counter() - start)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(run(main))
