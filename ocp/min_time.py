@@ -64,11 +64,12 @@ class MinTimePlanner:
     """Builds the NLP once for a robot and a case table; `plan` solves it from a baseline."""
 
     def __init__(self, model: ScaraModel, cases: list[Case], H: float, T_ref: float,
-                 N: int = 100, degree: int = 2, linear: bool = False):
+                 N: int = 100, degree: int = 2, linear: bool = False,
+                 options: dict | None = None):
         start = time.perf_counter()
         self.model, self.cases, self.N, self.linear = model, cases, N, linear
         self.collocated = collocated_cases(model, cases, linear)
-        self.nlp = MinTimeTranscription(self.collocated, H, T_ref, N, degree)
+        self.nlp = MinTimeTranscription(self.collocated, H, T_ref, N, degree, options)
         self.H = H
         self.build_s = time.perf_counter() - start
 

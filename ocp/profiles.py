@@ -302,7 +302,16 @@ def limited_profile(t: np.ndarray, z_cap: np.ndarray, fine: np.ndarray, g_fine: 
     Below the min-curve is not enough: a slower insertion keeps a case constraining longer,
     where its curve may lie below the min-curve. So the caps are lowered where the check
     fails and the LP is solved again. Returns the samples and the crossing time.
+
+    The LP runs on the uniform samples only: the extra samples at the min-curve's crossing
+    times make intervals so short that the LP's feasibility tolerance, divided by their
+    length squared, shows up as an acceleration. The result is read back on all of t.
     """
+    t_all = t
+    dt = np.median(np.diff(t))
+    uniform = np.abs(t / dt - np.round(t / dt)) < 1e-6
+    uniform[-1] = True
+    t, z_cap = t[uniform], z_cap[uniform]
     cap = np.minimum(z_cap, H)
     for _ in range(max_iter):
         reach = np.flatnonzero(cap >= H * (1 - 1e-12))
@@ -328,7 +337,7 @@ def limited_profile(t: np.ndarray, z_cap: np.ndarray, fine: np.ndarray, g_fine: 
             excess[:k + 1] = np.maximum(excess[:k + 1], np.minimum(zf[:k + 1], h) - g_fine[i, :k + 1])
         bad = np.flatnonzero(excess > tol)
         if bad.size == 0:
-            return z, float(t[lo])
+            return np.interp(t_all, t, z), float(t[lo])
         # lower the caps of both samples around every cut by its excess
         left = np.clip(np.searchsorted(t, fine[bad], side="right") - 1, 0, len(t) - 2)
         for j, e in zip(left, excess[bad]):

@@ -40,7 +40,7 @@ IPOPT_OPTIONS = {
     "ipopt.bound_push": 1e-5,
     "ipopt.tol": 1e-8,         # on T/T_ref: far below the 1e-5 that certifies the baseline
     "ipopt.constr_viol_tol": 1e-10,
-    "ipopt.max_iter": 500,
+    "ipopt.max_iter": 200,
     "ipopt.print_level": 0,
     "ipopt.sb": "yes",
     "print_time": False,

@@ -6,11 +6,15 @@ the spec, independently of the code under test, so that tests compare against th
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
-import numpy as np
-import pytest
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):  # as studies/__init__.py, and why
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
@@ -18,6 +22,25 @@ if str(ROOT) not in sys.path:
 
 from models.robot import DEFAULT_ROBOT, load_robot  # noqa: E402
 from models.scara import ScaraModel, inertial_vector  # noqa: E402
+
+# Rows of the optimal-versus-heuristic comparison, filled by tests/test_min_time.py and
+# printed at the end of the run so that CI's log shows the table.
+COMPARISON: list[dict] = []
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not COMPARISON:
+        return
+    tr = terminalreporter
+    tr.section("optimal versus heuristic profiles (default task)")
+    tr.write_line(f"{'chamfer':>7} {'loads':<8} {'T_min ms':>10} {'T_opt ms':>10} {'gain':>9} "
+                  f"{'NLP T/T_min-1':>13} {'iter':>4} {'solve s':>7} {'viol min-curve m':>16} "
+                  f"{'viol optimal m':>14} {'viol const m':>12}  status")
+    for r in sorted(COMPARISON, key=lambda r: (r["mode"], r["chamfer"])):
+        tr.write_line(f"{r['chamfer']:7.0f} {r['mode']:<8} {r['T_min'] * 1e3:10.6f} "
+                      f"{r['T_opt'] * 1e3:10.6f} {r['gain']:9.2e} {r['nlp_rel']:13.2e} "
+                      f"{r['iterations']:4d} {r['solve_s']:7.2f} {r['viol_min']:16.2e} "
+                      f"{r['viol_opt']:14.2e} {r['viol_const']:12.2e}  {r['status']}")
 
 
 def pytest_configure(config):

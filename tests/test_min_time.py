@@ -1,0 +1,246 @@
+"""The minimum-time problem: an analytic optimum, the paper's certificate, the verification,
+the z-axis limits, the fallback and the command line (issue 3)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+import yaml
+from conftest import COMPARISON, ROOT
+
+from models.simulation import state_scale
+from ocp.baseline import plan_baseline
+from ocp.cases import build_cases
+from ocp.min_time import MinTimePlanner
+from ocp.task import load_task
+from ocp.transcription import CollocatedCase, Guess, MinTimeTranscription
+from ocp.verification import simulate_dop853, verify
+
+# --------------------------------------------------------------------------------------------
+# An analytic optimum solved by the same transcription
+# --------------------------------------------------------------------------------------------
+
+
+def spring_mass(m: float, k: float, F: float, d: float) -> CollocatedCase:
+    """One mode, m ẍ + k x = w with 0 ≤ w ≤ F; its "allowable insertion" is the deflection x,
+    its depth d. Reaching x = d from rest takes at best t* = arccos(1 − k d / F)/ω: the
+    impulse response sin(ωt)/(mω) is ≥ 0 up to π/ω, so the full step is optimal."""
+    x = ca.SX.sym("x", 2)
+    xdot = ca.SX.sym("xdot", 2)
+    w = ca.SX.sym("w", 1)
+    implicit = ca.Function("spring_mass", [x, xdot, w],
+                           [ca.vertcat(xdot[0] - x[1], m * xdot[1] + k * x[0] - w)])
+    scale = np.array([d, d * np.sqrt(k / m)])
+    return CollocatedCase("spring", implicit, np.zeros(2), scale, np.array([scale[1], k * d]),
+                          np.array([0.0]), np.array([F]), ca.Function("b", [x], [x[0]]), d)
+
+
+@pytest.mark.parametrize("degree, tol", [(3, 1e-6), (2, 1e-5)])
+def test_spring_mass_minimum_time_matches_closed_form(degree, tol):
+    m, k, F, d = 0.5, 2000.0, 30.0, 0.009          # k d / F = 0.6
+    omega = np.sqrt(k / m)
+    t_star = np.arccos(1.0 - k * d / F) / omega
+    case = spring_mass(m, k, F, d)
+    N = 100
+    nlp = MinTimeTranscription([case], H=d, T_ref=t_star, N=N, degree=degree)
+    T0 = 1.3 * t_star                                 # a feasible but slow start
+    t = np.linspace(0.0, T0, N + 1)
+    inner = nlp.collocation_times(T0)
+
+    def states(s):
+        return np.stack([F / k * (1 - np.cos(omega * s)), F / (m * omega) * np.sin(omega * s)], -1)
+
+    z = np.zeros(N + 1)
+    z[-1] = d
+    guess = Guess(T=T0, z=z, v=np.zeros(N + 1), u=np.zeros(N), x=[states(t)],
+                  x_inner=[states(inner)], w=[np.full((N, 1), F)])
+    sol = nlp.solve(guess, [N])
+    assert sol.success, sol.status
+    assert sol.T == pytest.approx(t_star, rel=tol)
+    assert np.all(sol.w[0] >= F * (1 - 1e-4))        # bang (the barrier keeps it a hair inside)
+
+
+# --------------------------------------------------------------------------------------------
+# The default task: two chamfers, both load modes
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def plans(model):
+    """Baseline, optimum and verifications at 30° and 45°, contact and lateral load modes."""
+    out = {}
+    for mode in ("contact", "lateral"):
+        for chamfer in (30.0, 45.0):
+            cases = build_cases(load_task(chamfer_deg=chamfer, **{"loads.mode": mode}))
+            b = plan_baseline(model, cases)
+            planner = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=100, linear=True)
+            r = planner.plan(b)
+            cache: dict = {}
+            checks = {p.name: verify(model, cases, p, cache=cache)
+                      for p in (b.min_curve, b.constant_speed, r.profile)}
+            out[(chamfer, mode)] = (cases, b, r, checks)
+            COMPARISON.append({
+                "chamfer": chamfer, "mode": mode, "T_min": b.reference.crossing,
+                "T_opt": r.crossing, "gain": 1 - r.crossing / b.reference.crossing,
+                "nlp_rel": r.T_nlp / b.reference.crossing - 1,
+                "iterations": r.solution.iterations, "solve_s": r.solution.solve_s,
+                "viol_min": checks["min_curve"].max_violation,
+                "viol_opt": checks["optimal"].max_violation,
+                "viol_const": checks["constant_speed"].max_violation,
+                "status": r.solution.status})
+    return out
+
+
+CONFIGS = [(30.0, "contact"), (45.0, "contact"), (30.0, "lateral"), (45.0, "lateral")]
+
+
+@pytest.mark.parametrize("config", CONFIGS)
+def test_optimum_never_worse_than_min_curve(plans, config):
+    cases, b, r, _ = plans[config]
+    assert r.solution.success, r.status               # IPOPT itself succeeded: no hidden fallback
+    assert not r.fallback
+    assert r.crossing <= b.reference.crossing * (1 + 1e-6)
+
+
+@pytest.mark.parametrize("config", CONFIGS)
+def test_optimum_certifies_the_paper_profile(plans, config):
+    """Under virtual loads the cases decouple and the worst case's step is time-optimal
+    (SPEC §5): the NLP's own end time equals T_min up to discretisation and the robot's
+    linearisation (5e-6 here)."""
+    _, b, r, _ = plans[config]
+    assert r.T_nlp == pytest.approx(b.reference.crossing, rel=1e-4)
+
+
+@pytest.mark.parametrize("config", CONFIGS)
+def test_reported_profiles_pass_verification(plans, config):
+    _, b, r, checks = plans[config]
+    for name in ("min_curve", "optimal"):
+        assert checks[name].max_violation < 1e-9, name
+        assert checks[name].max_load_violation == 0.0, name
+        assert checks[name].grid_points >= 10 * (len(r.profile.t) - 1)
+    # constant speed breaks the compatibility at first contact (Fig. 14a), by microns
+    assert checks["constant_speed"].max_violation > 1e-6
+
+
+def test_dop853_agrees_with_cvodes(plans, model):
+    """The verification's integrator against the planner's: the constant-speed violation
+    computed by both, and a step response sample by sample."""
+    cases, b, _, checks = plans[(45.0, "contact")]
+    np.testing.assert_allclose(checks["constant_speed"].violation, b.constant_speed_violation,
+                               rtol=1e-6, atol=1e-13)
+    r = b.responses[b.worst]
+    x = simulate_dop853(model, b.min_curve.loads[b.worst], r.t)
+    # relative to the states' typical sizes (both integrators' tolerances are set on those)
+    assert np.max(np.abs(x - r.response.x) / state_scale(model)) < 1e-8
+
+
+def test_nonlinear_and_linearised_optimiser_agree(model):
+    """Deflections are µrad: the linearised model's T* within 0.1 % of the nonlinear one's."""
+    cases = build_cases(load_task())
+    b = plan_baseline(model, cases)
+    T = {}
+    for linear in (False, True):
+        planner = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=30, linear=linear)
+        guess, nodes = planner.guess(b, np.inf, np.inf)
+        sol = planner.nlp.solve(guess, nodes)
+        assert sol.success, sol.status
+        T[linear] = sol.T
+    assert T[True] == pytest.approx(T[False], rel=1e-3)
+
+
+def test_failed_solve_returns_the_baseline(model):
+    cases = build_cases(load_task())
+    b = plan_baseline(model, cases)
+    planner = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=20, linear=True,
+                             options={"ipopt.max_iter": 1})
+    r = planner.plan(b)
+    assert r.fallback and "baseline returned" in r.status
+    np.testing.assert_array_equal(r.profile.z, b.reference.z)
+    assert r.crossing == b.reference.crossing
+
+
+# --------------------------------------------------------------------------------------------
+# z-axis limits
+# --------------------------------------------------------------------------------------------
+
+
+def test_limited_baseline_obeys_the_limits_and_the_crossing_rule(model):
+    v_max, a_max = 0.5, 2.0
+    cases = build_cases(load_task())
+    b = plan_baseline(model, cases, v_max=v_max, a_max=a_max)
+    ref = b.reference
+    assert ref is not b.min_curve
+    # the insertion is a double integrator on the uniform samples (10 µs); the samples added
+    # at the min-curve's crossing times lie on its chords
+    on_grid = np.abs(ref.t / 1e-5 - np.round(ref.t / 1e-5)) < 1e-6
+    keep = on_grid & (ref.t <= ref.crossing)
+    t, z = ref.t[keep], ref.z[keep]
+    h = np.diff(t)
+    v = np.diff(z) / h                                 # mean speed per interval
+    assert v.min() >= -1e-12 and v.max() <= v_max * (1 + 1e-9)
+    # piecewise-constant acceleration: the mean speeds change by at most a_max·(h_k+h_k+1)/2
+    dv = np.diff(v) / ((h[1:] + h[:-1]) / 2)
+    assert np.abs(dv).max() <= a_max * (1 + 1e-6)
+    assert ref.crossing >= b.min_curve.crossing        # never faster than the unlimited one
+    assert z.max() <= b.H * (1 + 1e-12)
+    assert np.all(z <= b.min_curve.on(t) + 1e-15)
+    assert verify(model, cases, ref).max_violation < 1e-12
+
+
+# --------------------------------------------------------------------------------------------
+# The command line
+# --------------------------------------------------------------------------------------------
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "studies.min_time", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_cli_writes_the_spec_files(tmp_path):
+    out = tmp_path / "mt"
+    p = run_cli("--chamfer", "45", "-N", "40", "--out", str(out), "--quiet")
+    assert p.returncode == 0, p.stderr
+    assert sorted(f.name for f in out.iterdir()) == [
+        "fig_allowable_profiles.png", "fig_optimal_loads.png", "loads.csv", "profiles.csv",
+        "summary.yaml"]
+    s = yaml.safe_load((out / "summary.yaml").read_text())
+    for key in ("chamfer_deg", "task", "cases", "worst_case", "H_m", "min_curve",
+                "constant_speed", "optimal", "software"):
+        assert key in s
+    for key in ("crossing_s", "iterations", "solve_s", "status", "max_violation_m", "fallback"):
+        assert key in s["optimal"]
+    assert s["worst_case"] == "a"
+    assert s["optimal"]["crossing_s"] <= s["min_curve"]["crossing_s"] * (1 + 1e-6)
+    assert s["optimal"]["max_violation_m"] < 1e-9
+    # the constant speed is H / T_min
+    assert s["constant_speed"]["speed_m_s"] == pytest.approx(s["H_m"] / s["min_curve"]["crossing_s"])
+    header = (out / "profiles.csv").read_text().splitlines()[0]
+    assert header == "t_s,z_min_curve_m,z_constant_speed_m,z_optimal_m"
+    assert (out / "loads.csv").read_text().splitlines()[0] == "t_s,case,Fx_N,Fy_N,tau_z_Nm"
+
+
+@pytest.mark.parametrize("args, status, field", [
+    (("-N", "2"), 2, "-N"),
+    (("--chamfer", "95"), 2, "chamfer_deg"),
+])
+def test_cli_bad_input(tmp_path, args, status, field):
+    out = tmp_path / "mt"
+    p = run_cli(*args, "--out", str(out))
+    assert p.returncode == status
+    assert field in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_cli_infeasible(tmp_path):
+    task = tmp_path / "task.yaml"
+    task.write_text("misalignment:\n  d_m: 0.01\n")
+    out = tmp_path / "mt"
+    p = run_cli("--task", str(task), "--out", str(out), "--quiet")
+    assert p.returncode == 3
+    assert p.stderr.startswith("infeasible:") and len(p.stderr.strip().splitlines()) == 1
+    assert not out.exists()
