@@ -69,7 +69,13 @@ class MinTimePlanner:
         start = time.perf_counter()
         self.model, self.cases, self.N, self.linear = model, cases, N, linear
         self.collocated = collocated_cases(model, cases, linear)
-        self.nlp = MinTimeTranscription(self.collocated, H, T_ref, N, degree, options)
+        # For the nonlinear robot IPOPT takes the Hessian of the linearised one: the terms
+        # it leaves out are of relative size |q| ≈ 1e-5, and the exact one costs 20x more
+        # to evaluate (2.4 s of a 5.5 s solve); residuals and Jacobians stay exact.
+        partner = None if linear else MinTimeTranscription(
+            collocated_cases(model, cases, linear=True), H, T_ref, N, degree, options)
+        self.nlp = MinTimeTranscription(self.collocated, H, T_ref, N, degree, options,
+                                        hessian_from=partner)
         self.H = H
         self.build_s = time.perf_counter() - start
 

@@ -38,6 +38,9 @@ IPOPT_OPTIONS = {
     # MUMPS's pivoting costs ten times more per iteration.
     "ipopt.mu_init": 1e-6,
     "ipopt.bound_push": 1e-5,
+    # AMD ordering: on these block-banded KKT systems it beat MUMPS's automatic choice
+    # (1.8 s against 2.9 s for the linearised default task, N = 100; METIS 5.1 s)
+    "ipopt.mumps_pivot_order": 0,
     "ipopt.tol": 1e-8,         # on T/T_ref: far below the 1e-5 that certifies the baseline
     "ipopt.constr_viol_tol": 1e-10,
     "ipopt.max_iter": 200,
@@ -123,7 +126,12 @@ class MinTimeTranscription:
     """The NLP, built once; `solve` takes a guess, crossing nodes and z-axis limits."""
 
     def __init__(self, cases: list[CollocatedCase], H: float, T_ref: float, N: int = 100,
-                 degree: int = 2, options: dict | None = None):
+                 degree: int = 2, options: dict | None = None,
+                 hessian_from: MinTimeTranscription | None = None):
+        """`hessian_from`: a transcription of the same structure (same cases, N, degree) whose
+        Hessian of the Lagrangian IPOPT uses instead of this one's — e.g. that of a
+        linearised model: cheap to evaluate, and the solution is still this problem's KKT
+        point, since residuals and Jacobians stay exact."""
         self.cases, self.H, self.N, self.T_ref, self.degree = cases, H, N, T_ref, degree
         self.tau = radau_points(degree)
         opti = ca.Opti()
@@ -186,8 +194,9 @@ class MinTimeTranscription:
             zrow = ca.repmat(Z.T, b.shape[0], 1)
             hs = c.depth / H
             opti.subject_to(ca.vec(ca.repmat(before, b.shape[0], 1) * (zrow - b)) <= 0)
-            opti.subject_to(ca.vec(ca.repmat(at, b.shape[0], 1) * (hs - b)) <= 0)
-            opti.subject_to(ca.vec(at * (hs - Z.T)) <= 0)
+            # at the crossing node (selected by the mask: one row per branch, not per node)
+            opti.subject_to(hs - b @ at.T <= 0)
+            opti.subject_to(hs - at @ Z <= 0)
             self.X.append(Xs)
             self.Xi.append(Xi)
             self.W.append(Ws)
@@ -195,7 +204,20 @@ class MinTimeTranscription:
             self.at.append(at)
             self.select.append(select)
         self.Ts, self.Hs, self.Z, self.V, self.U = Ts, Hs, Z, V, U
-        opti.solver("ipopt", {**IPOPT_OPTIONS, **(options or {})})
+        solver_options = {**IPOPT_OPTIONS, **(options or {})}
+        if hessian_from is not None:
+            solver_options["hess_lag"] = hessian_from.hessian_of_lagrangian(opti)
+        opti.solver("ipopt", solver_options)
+
+    def hessian_of_lagrangian(self, other: ca.Opti | None = None) -> ca.Function:
+        """IPOPT's (x, p, λ_f, λ_g) -> triu(∇²L) of this NLP; checked against `other`'s sizes."""
+        o = self.opti
+        if other is not None and (other.x.shape != o.x.shape or other.g.shape != o.g.shape
+                                  or other.p.shape != o.p.shape):
+            raise ValueError("hessian_from: the two transcriptions differ in structure")
+        solver = ca.nlpsol("hessian_source", "ipopt", {"x": o.x, "p": o.p, "f": o.f, "g": o.g},
+                           {**IPOPT_OPTIONS, "expand": False})
+        return solver.get_function("nlp_hess_l")
 
     def collocation_times(self, T: float) -> np.ndarray:
         """The inner collocation times, (N, d − 1)."""

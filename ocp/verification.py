@@ -47,21 +47,25 @@ def fine_grid(t: np.ndarray, refine: int) -> np.ndarray:
     return np.r_[np.concatenate(parts), t[-1]]
 
 
-def simulate_dop853(model: ScaraModel, loads: LoadHistory, t: np.ndarray) -> np.ndarray:
-    """States at t of the nonlinear robot at rest at θ0 under piecewise-constant loads,
-    integrated piece by piece (a load jump is a restart, not a step across)."""
-    S = state_scale(model)
-    ode = model.ode
-    x = np.empty((len(t), 6))
+def simulate_dop853(model: ScaraModel, loads: list[LoadHistory], t: np.ndarray) -> np.ndarray:
+    """States (n_cases, len(t), 6) of the nonlinear robot at rest at θ0 under each case's
+    piecewise-constant loads. All cases are one stacked system (one CasADi call per right-
+    hand side); it is integrated piece by piece between the union of the load changes (a
+    load jump is a restart, not a step across)."""
+    n = len(loads)
+    S = np.tile(state_scale(model), n)
+    ode = model.ode.map(n)
+    x = np.empty((len(t), 6 * n))
     x[0] = 0.0
-    breaks = np.unique(np.r_[t[0], loads.t[(loads.t > t[0]) & (loads.t < t[-1])], t[-1]])
-    state = np.zeros(6)
+    changes = np.concatenate([ld.t for ld in loads])
+    breaks = np.unique(np.r_[t[0], changes[(changes > t[0]) & (changes < t[-1])], t[-1]])
+    state = np.zeros(6 * n)
     for a, b in zip(breaks[:-1], breaks[1:]):
-        w = loads.at(a)
+        w = np.column_stack([ld.at(a) for ld in loads])          # (3, n)
         inside = (t > a) & (t <= b)
 
         def rhs(_s: float, xs: np.ndarray, w: np.ndarray = w) -> np.ndarray:
-            return np.array(ode(xs * S, w)).ravel() / S
+            return np.array(ode((xs * S).reshape(n, 6).T, w)).T.ravel() / S
 
         sol = solve_ivp(rhs, (a, b), state / S, method="DOP853", rtol=RTOL, atol=ATOL,
                         dense_output=True)
@@ -69,7 +73,7 @@ def simulate_dop853(model: ScaraModel, loads: LoadHistory, t: np.ndarray) -> np.
             raise RuntimeError(f"DOP853 failed on [{a:.6g}, {b:.6g}] s: {sol.message}")
         x[inside] = sol.sol(t[inside]).T * S   # DOP853's own 7th-order dense output
         state = sol.y[:, -1] * S
-    return x
+    return x.reshape(len(t), n, 6).transpose(1, 0, 2)
 
 
 def load_violation(case: Case, loads: LoadHistory) -> float:
@@ -88,12 +92,12 @@ def verify(model: ScaraModel, cases: list[Case], profile: SampledProfile, refine
     z = profile.on(fine)
     g = np.empty((len(cases), len(fine)))
     cache = {} if cache is None else cache
-    for i, (case, loads) in enumerate(zip(cases, profile.loads)):
-        key = (id(loads), len(fine), fine[-1])
-        if key not in cache:
-            cache[key] = (loads, simulate_dop853(model, loads, fine))
-        delta = cache[key][1][:, :3] @ model.J0.T
-        g[i] = case.allowable_insertion(delta)
+    key = (tuple(id(ld) for ld in profile.loads), len(fine), fine[-1])
+    if key not in cache:   # the loads are kept in the entry, so their ids stay unique
+        cache[key] = (profile.loads, simulate_dop853(model, profile.loads, fine))
+    states = cache[key][1]
+    for i, case in enumerate(cases):
+        g[i] = case.allowable_insertion(states[i, :, :3] @ model.J0.T)
     viol, tau = crossing_check(fine, z, g, np.array([c.depth for c in cases]))
     loads_viol = np.array([load_violation(c, ld) for c, ld in zip(cases, profile.loads)])
     return Verification(profile.name, viol, tau, loads_viol, len(fine))

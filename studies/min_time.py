@@ -43,10 +43,10 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
     common_arguments(parser, "results/min_time")
     task_arguments(parser)
     parser.add_argument("-N", type=int, default=100, help="collocation intervals (default 100)")
-    parser.add_argument("--dynamics", choices=("linearised", "nonlinear"), default="linearised",
-                        help="robot model inside the optimiser (profiles are always built and "
-                             "verified with the nonlinear one; default linearised: 3x faster, "
-                             "T* within 5e-6)")
+    parser.add_argument("--dynamics", choices=("nonlinear", "linearised"), default="nonlinear",
+                        help="robot model inside the optimiser (default nonlinear; linearised "
+                             "solves 1.7x faster, T* within 5e-6; profiles are always built and "
+                             "verified with the nonlinear model)")
     args = parser.parse_args(argv)
     if args.N < 5:
         raise InputError(f"-N: at least 5 intervals, got {args.N}")

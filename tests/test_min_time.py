@@ -133,7 +133,7 @@ def test_dop853_agrees_with_cvodes(plans, model):
     np.testing.assert_allclose(checks["constant_speed"].violation, b.constant_speed_violation,
                                rtol=1e-6, atol=1e-13)
     r = b.responses[b.worst]
-    x = simulate_dop853(model, b.min_curve.loads[b.worst], r.t)
+    x = simulate_dop853(model, b.min_curve.loads, r.t)[b.worst]
     # relative to the states' typical sizes (both integrators' tolerances are set on those)
     assert np.max(np.abs(x - r.response.x) / state_scale(model)) < 1e-8
 
