@@ -146,6 +146,7 @@ class MinTimePlanner:
                 g = np.vstack([r.g for r in fine_responses])
                 depths = np.array([c.depth for c in self.cases])
                 candidate = limit(candidate, fine, g, depths, self.H, v_max, a_max)
+                candidate.name = "optimal"
             if candidate.crossing <= T_base * (1 + ACCEPT):
                 profile, crossing = candidate, candidate.crossing
             else:

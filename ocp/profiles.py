@@ -271,25 +271,35 @@ def insertion_below(t: np.ndarray, z_cap: np.ndarray, H: float, v_max: float = n
     """
     N = len(t) - 1
     h = np.diff(t)
-    T = t[-1]
-    zs, vs, us = H, H / T, H / T**2                 # scaled to order one
+    # scaled by the grid step so that every coefficient is of order one: scaled by the
+    # horizon, u's coefficients were 1e-6 and HiGHS stalled for minutes on some of these LPs
+    step = float(np.median(h))
+    zs, vs, us = H, H / step, H / step**2
     iz, iv, iu = np.arange(N + 1), N + 1 + np.arange(N + 1), 2 * (N + 1) + np.arange(N)
     k = np.arange(N)
-    # z_{k+1} − z_k − h v_k − h²/2 u_k = 0 and v_{k+1} − v_k − h u_k = 0, scaled
+    # (z_{k+1} − z_k − h v_k − h²/2 u_k)/zs = 0 and (v_{k+1} − v_k − h u_k)/vs = 0
     rows = np.r_[k, k, k, k, N + k, N + k, N + k]
     cols = np.r_[iz[k + 1], iz[k], iv[k], iu[k], iv[k + 1], iv[k], iu[k]]
-    vals = np.r_[np.full(N, zs), np.full(N, -zs), -h * vs, -h**2 / 2 * us,
-                 np.full(N, vs), np.full(N, -vs), -h * us]
+    vals = np.r_[np.ones(N), -np.ones(N), -h * vs / zs, -h**2 / 2 * us / zs,
+                 np.ones(N), -np.ones(N), -h * us / vs]
     A = coo_matrix((vals, (rows, cols)), shape=(2 * N, 3 * N + 2)).tocsr()
     big = 1e9
     bounds = np.array([(0.0, 0.0)] + [(0.0, max(c, 0.0) / zs) for c in z_cap[1:-1]]
                       + [(1.0, 1.0)] + [(0.0, 0.0)] + [(0.0, min(v_max / vs, big))] * N
                       + [(-min(a_max / us, big), min(a_max / us, big))] * N)
     cost = np.r_[-np.ones(N + 1), np.zeros(2 * N + 1)]
-    res = linprog(cost, A_eq=A, b_eq=np.zeros(2 * N), bounds=bounds, method="highs")
-    if not res.success:
-        return None
-    x = res.x
+    for method in ("highs", "highs-ipm"):
+        res = linprog(cost, A_eq=A, b_eq=np.zeros(2 * N), bounds=bounds, method=method)
+        if not res.success:
+            return None
+        # HiGHS can report optimal for a solution whose unscaled residuals exceed its
+        # tolerances by orders of magnitude (seen: 2.5e-4 of H); such a solution is refused
+        x = res.x
+        residual = max(np.abs(A @ x).max(), np.max(bounds[:, 0] - x), np.max(x - bounds[:, 1]))
+        if residual <= 1e-7:   # HiGHS's own feasibility tolerance, on rows of order one
+            break
+    else:
+        raise RuntimeError(f"the insertion LP was solved only to {residual:.1e} (scaled)")
     return x[iz] * zs, x[iv] * vs, x[iu] * us
 
 
@@ -313,20 +323,30 @@ def limited_profile(t: np.ndarray, z_cap: np.ndarray, fine: np.ndarray, g_fine: 
     uniform[-1] = True
     t, z_cap = t[uniform], z_cap[uniform]
     cap = np.minimum(z_cap, H)
+    reach = np.flatnonzero(cap >= H * (1 - 1e-12))
+    lo = int(reach[0]) if reach.size else len(t) - 1
+
+    def feasible(k: int) -> bool:
+        return insertion_below(t[:k + 1], cap[:k + 1], H, v_max, a_max) is not None
+
     for _ in range(max_iter):
-        reach = np.flatnonzero(cap >= H * (1 - 1e-12))
-        lo = int(reach[0]) if reach.size else len(t) - 1
-        if insertion_below(t, np.r_[cap[:-1], H], H, v_max, a_max) is None:
-            raise InfeasibleError(
-                f"the z-axis limits (v_max {v_max:g} m/s, a_max {a_max:g} m/s²) cannot reach "
-                f"H = {H * 1e6:.3f} µm below the min-curve within {t[-1] * 1e3:.3f} ms")
-        hi = len(t) - 1
-        while lo < hi:  # the first end sample at which the LP is feasible
+        # the first end sample at which the LP is feasible: caps only fall from one pass to
+        # the next, so it never moves earlier; bracket it by doubling, then bisect
+        step, hi = 1, lo
+        while not feasible(hi):
+            if hi == len(t) - 1:
+                raise InfeasibleError(
+                    f"the z-axis limits (v_max {v_max:g} m/s, a_max {a_max:g} m/s²) cannot "
+                    f"reach H = {H * 1e6:.3f} µm below the min-curve within "
+                    f"{t[-1] * 1e3:.3f} ms")
+            lo, hi = hi + 1, min(hi + step, len(t) - 1)
+            step *= 2
+        while lo < hi:
             mid = (lo + hi) // 2
-            if insertion_below(t[:mid + 1], cap[:mid + 1], H, v_max, a_max) is None:
-                lo = mid + 1
-            else:
+            if feasible(mid):
                 hi = mid
+            else:
+                lo = mid + 1
         z, _, _ = insertion_below(t[:lo + 1], cap[:lo + 1], H, v_max, a_max)
         z = np.r_[z, np.full(len(t) - lo - 1, H)]
         zf = np.interp(fine, t, z)

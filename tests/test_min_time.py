@@ -244,3 +244,18 @@ def test_cli_infeasible(tmp_path):
     assert p.returncode == 3
     assert p.stderr.startswith("infeasible:") and len(p.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_optimum_under_z_axis_limits_is_admissible(model, robot):
+    """With the robot file's z-axis limits the optimiser starts from the limited baseline and
+    never hands out anything slower or unverified."""
+    cases = build_cases(load_task())
+    b = plan_baseline(model, cases, v_max=robot.v_max, a_max=robot.a_max)
+    planner = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=50, linear=True)
+    r = planner.plan(b)
+    assert r.solution.success, r.status
+    assert r.crossing <= b.reference.crossing * (1 + 1e-6)
+    check = verify(model, cases, r.profile)
+    assert check.max_violation < 1e-9 and check.max_load_violation == 0.0
+    z = r.profile.z[r.profile.t <= r.crossing]
+    assert np.all(np.diff(z) >= -1e-15)
