@@ -77,7 +77,8 @@ def plans(model):
         for chamfer in (30.0, 45.0):
             cases = build_cases(load_task(chamfer_deg=chamfer, **{"loads.mode": mode}))
             b = plan_baseline(model, cases)
-            planner = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=100, linear=True)
+            # as the command line: the nonlinear robot, N = 100
+            planner = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=100)
             r = planner.plan(b)
             cache: dict = {}
             checks = {p.name: verify(model, cases, p, cache=cache)
@@ -109,8 +110,7 @@ def test_optimum_never_worse_than_min_curve(plans, config):
 @pytest.mark.parametrize("config", CONFIGS)
 def test_optimum_certifies_the_paper_profile(plans, config):
     """Under virtual loads the cases decouple and the worst case's step is time-optimal
-    (SPEC §5): the NLP's own end time equals T_min up to discretisation and the robot's
-    linearisation (5e-6 here)."""
+    (SPEC §5): the NLP's own end time equals T_min up to discretisation (1e-7 here)."""
     _, b, r, _ = plans[config]
     assert r.T_nlp == pytest.approx(b.reference.crossing, rel=1e-4)
 
