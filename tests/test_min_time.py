@@ -39,8 +39,8 @@ def spring_mass(m: float, k: float, F: float, d: float) -> CollocatedCase:
                           np.array([0.0]), np.array([F]), ca.Function("b", [x], [x[0]]), d)
 
 
-@pytest.mark.parametrize("degree, tol", [(3, 1e-6), (2, 1e-5)])
-def test_spring_mass_minimum_time_matches_closed_form(degree, tol):
+@pytest.mark.parametrize("degree", [2, 3])
+def test_spring_mass_minimum_time_matches_closed_form(degree):
     m, k, F, d = 0.5, 2000.0, 30.0, 0.009          # k d / F = 0.6
     omega = np.sqrt(k / m)
     t_star = np.arccos(1.0 - k * d / F) / omega
@@ -60,7 +60,7 @@ def test_spring_mass_minimum_time_matches_closed_form(degree, tol):
                   x_inner=[states(inner)], w=[np.full((N, 1), F)])
     sol = nlp.solve(guess, [N])
     assert sol.success, sol.status
-    assert sol.T == pytest.approx(t_star, rel=tol)
+    assert sol.T == pytest.approx(t_star, rel=1e-6)   # measured: 9e-8 (degree 2), 1e-7 (3)
     assert np.all(sol.w[0] >= F * (1 - 1e-4))        # bang (the barrier keeps it a hair inside)
 
 
