@@ -36,7 +36,7 @@ class Simulator:
     samples.
     """
 
-    def __init__(self, ode: ca.Function, x_scale: np.ndarray):
+    def __init__(self, ode: ca.Function, x_scale: np.ndarray, reltol: float = RELTOL):
         self.x_scale = np.asarray(x_scale, float)
         n_x, n_w = ode.size1_in(0), ode.size1_in(1)
         xs = ca.SX.sym("xs", n_x)
@@ -44,7 +44,7 @@ class Simulator:
         dt = ca.SX.sym("dt")
         S = ca.DM(self.x_scale)
         rhs = ode(S * xs, w) / S
-        self._opts = {"reltol": RELTOL, "abstol": ABSTOL, "max_num_steps": 500000}
+        self._opts = {"reltol": reltol, "abstol": ABSTOL * reltol / RELTOL, "max_num_steps": 500000}
         # time scaled by dt so that one integrator serves any interval length
         self._flow = ca.integrator("flow", "cvodes",
                                    {"x": xs, "p": ca.vertcat(w, dt), "ode": dt * rhs},

@@ -33,3 +33,9 @@ cases:
 signs: paper             # paper: the cases as listed; all: add every sign pattern of the
                          # multi-direction cases (SPEC section 3)
 z_axis_limits: false     # true: the robot file's z-axis speed and acceleration bound the crossing
+
+contact:                 # the compliant contact that validates profiles (models/contact.py)
+  stiffness_N_m: 1.0e+7  # k_c: vertical contact force per metre of penetration into the chamfer
+                         # (steel parts with a compliant gripper: 1e6-1e8; see MODEL.md)
+  damping_s_m: 0.2       # c_c: Hunt-Crossley damping, lambda = k_c p (1 + c_c dp/dt);
+                         # 0.2 s/m lies in the 0.1-0.5 s/m reported for steel on steel

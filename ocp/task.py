@@ -43,6 +43,8 @@ class Task:
     cases: tuple[CaseSpec, ...]
     signs: str
     z_axis_limits: bool
+    contact_stiffness: float   # k_c, N/m, of the compliant contact (models/contact.py)
+    contact_damping: float     # c_c, s/m (Hunt–Crossley)
     raw: dict               # every input as used, defaults filled in (for summary.yaml)
 
     @property
@@ -98,7 +100,7 @@ def load_task(path: str | Path | None = None, **overrides: Any) -> Task:
 def parse_task(raw: dict) -> Task:
     """Check a complete task mapping; every problem is a one-line InputError."""
     check_keys(raw, {"chamfer_deg", "peg_width_m", "misalignment", "loads", "cases", "signs",
-                     "z_axis_limits"}, set(), "task")
+                     "z_axis_limits", "contact"}, set(), "task")
     chamfer_deg = number(raw["chamfer_deg"], "task.chamfer_deg")
     if not 0.0 < chamfer_deg < 90.0:
         raise InputError(f"task.chamfer_deg: must lie strictly between 0 and 90, got {chamfer_deg:g}")
@@ -138,10 +140,18 @@ def parse_task(raw: dict) -> Task:
     if not isinstance(raw["z_axis_limits"], bool):
         raise InputError(f"task.z_axis_limits: expected true or false, got {raw['z_axis_limits']!r}")
 
+    contact = raw["contact"]
+    check_keys(contact, {"stiffness_N_m", "damping_s_m"}, set(), "task.contact")
+    k_c = _positive(contact["stiffness_N_m"], "task.contact.stiffness_N_m")
+    c_c = number(contact["damping_s_m"], "task.contact.damping_s_m")
+    if c_c < 0.0:
+        raise InputError(f"task.contact.damping_s_m: must not be negative, got {c_c:g}")
+
     return Task(chamfer=float(alpha), peg_width=b, d=d, rho=rho, dtheta=dtheta, load_mode=mode,
                 normal_max=normal_max, mu=mu, Fx=Fx, Fy=Fy, tau_z=tau_z,
                 cases=_parse_cases(raw["cases"]), signs=signs,
-                z_axis_limits=raw["z_axis_limits"], raw=copy.deepcopy(raw))
+                z_axis_limits=raw["z_axis_limits"], contact_stiffness=k_c, contact_damping=c_c,
+                raw=copy.deepcopy(raw))
 
 
 def _positive(value: Any, field: str) -> float:
