@@ -25,6 +25,7 @@ import numpy as np
 import scipy
 import yaml
 
+from models.contact import contact_law
 from models.errors import InputError
 from models.robot import DEFAULT_ROBOT, load_robot
 from models.scara import ScaraModel
@@ -32,6 +33,7 @@ from ocp.baseline import Baseline, SampledProfile, plan_baseline
 from ocp.cases import Case, build_cases
 from ocp.min_time import MinTimePlanner, MinTimeResult
 from ocp.task import Task, load_task
+from ocp.validation import ContactValidation, validate_in_contact
 from ocp.verification import Verification, verify
 from studies._cli import Progress, common_arguments, run, staged_output
 from studies.cases import plot_allowable, task_arguments
@@ -56,8 +58,10 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
 
 
 def solve(model: ScaraModel, task: Task, cases: list[Case], N: int, linear: bool,
-          dt_export: float, say: Progress) -> tuple[Baseline, MinTimeResult, dict]:
-    """Baseline, optimum and the verification of every profile reported."""
+          dt_export: float, say: Progress
+          ) -> tuple[Baseline, MinTimeResult, dict, dict[str, ContactValidation]]:
+    """Baseline, optimum, the verification of every profile reported and its validation
+    under the compliant contact."""
     limits = (model.robot.v_max, model.robot.a_max) if task.z_axis_limits else (np.inf, np.inf)
     say(f"baseline: step responses of {len(cases)} cases at chamfer "
         f"{np.degrees(task.chamfer):g} deg" + (", z-axis limits on" if task.z_axis_limits else ""))
@@ -73,11 +77,21 @@ def solve(model: ScaraModel, task: Task, cases: list[Case], N: int, linear: bool
         profiles.insert(1, baseline.reference)
     cache: dict = {}
     checks = {p.name: verify(model, cases, p, cache=cache) for p in profiles}
-    return baseline, result, checks
+    law = contact_law(task)
+    say(f"contact validation: every profile through the compliant contact "
+        f"(k_c = {law.stiffness:.3g} N/m)")
+    contact: dict[str, ContactValidation] = {}
+    for p in profiles:
+        same = next((v for q, v in zip(profiles, contact.values())
+                     if np.array_equal(q.t, p.t) and np.array_equal(q.z, p.z)), None)
+        contact[p.name] = (ContactValidation(p.name, law, same.responses) if same else
+                           validate_in_contact(model, cases, law, p))
+    return baseline, result, checks, contact
 
 
 def summary(task: Task, robot_path: Path, cases: list[Case], b: Baseline, r: MinTimeResult,
-            checks: dict[str, Verification], N: int, dynamics: str) -> dict:
+            checks: dict[str, Verification], contact: dict[str, ContactValidation], N: int,
+            dynamics: str) -> dict:
     def f(x: float) -> float:
         return float(x)
 
@@ -132,6 +146,13 @@ def summary(task: Task, robot_path: Path, cases: list[Case], b: Baseline, r: Min
     if b.reference is not b.min_curve:
         out["limited_min_curve"] = {"crossing_s": f(ref.crossing),
                                     "max_violation_m": checks[ref.name].max_violation}
+    law = next(iter(contact.values())).law
+    out["contact_validation"] = {
+        "stiffness_N_m": f(law.stiffness), "damping_s_m": f(law.damping),
+        "friction": f(law.friction),
+        **{name: {"safe": v.safe, "finding": v.finding(name != "constant_speed"),
+                  "cases": v.per_case()}
+           for name, v in contact.items()}}
     return out
 
 
@@ -181,8 +202,8 @@ def plot_loads(path: Path, cases: list[Case], profile: SampledProfile) -> None:
 
 
 def print_table(cases: list[Case], b: Baseline, r: MinTimeResult,
-                checks: dict[str, Verification], N: int, dynamics: str, out: Path,
-                elapsed: float) -> None:
+                checks: dict[str, Verification], contact: dict[str, ContactValidation], N: int,
+                dynamics: str, out: Path, elapsed: float) -> None:
     opt = checks["optimal"]
     print(f"{'case':<6} {'label':<20} {'depth µm':>9} {'t_i ms':>10} {'τ_i opt ms':>11} "
           f"{'viol opt m':>11}")
@@ -205,6 +226,12 @@ def print_table(cases: list[Case], b: Baseline, r: MinTimeResult,
           f"robot; NLP T = {r.T_nlp * 1e3:.6f} ms ({r.T_nlp / ref.crossing - 1:+.2e})")
     print(f"optimal: {r.status}; gain {1 - r.crossing / ref.crossing:.2e}; load-bound "
           f"violation {opt.max_load_violation:.1e}; fallback {'yes' if r.fallback else 'no'}")
+    print("peak contact load / allowable, per case (compliant contact; > 1 is an overload)")
+    print(f"{'profile':<22} " + " ".join(f"{c.name:>6}" for c in cases))
+    for name, v in contact.items():
+        print(f"{name:<22} " + " ".join(f"{x:6.2f}" for x in v.peak_ratio))
+    for name, v in contact.items():
+        print(v.finding(name != "constant_speed"))
     print(f"wrote summary.yaml, profiles.csv, loads.csv, fig_allowable_profiles.png, "
           f"fig_optimal_loads.png to {out} ({elapsed:.1f} s)")
 
@@ -217,13 +244,13 @@ def main(argv: list[str] | None = None) -> int:
     robot_path = args.robot or DEFAULT_ROBOT
     model = ScaraModel(load_robot(robot_path))
     cases = build_cases(task)
-    b, r, checks = solve(model, task, cases, args.N, args.dynamics == "linearised",
-                         args.dt_us / 1e6, say)
+    b, r, checks, contact = solve(model, task, cases, args.N, args.dynamics == "linearised",
+                                  args.dt_us / 1e6, say)
     profiles = [b.min_curve, b.constant_speed, r.profile]
     if b.reference is not b.min_curve:
         profiles.insert(1, b.reference)
     with staged_output(args.out) as out:
-        data = summary(task, robot_path, cases, b, r, checks, args.N, args.dynamics)
+        data = summary(task, robot_path, cases, b, r, checks, contact, args.N, args.dynamics)
         (out / "summary.yaml").write_text(yaml.safe_dump(data, sort_keys=False,
                                                          allow_unicode=True))
         write_profiles(out / "profiles.csv", profiles)
@@ -233,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
                        title="Allowable insertion of every case and the profiles")
         plot_loads(out / "fig_optimal_loads.png", cases, r.profile)
     if not args.quiet:
-        print_table(cases, b, r, checks, args.N, args.dynamics, args.out,
+        print_table(cases, b, r, checks, contact, args.N, args.dynamics, args.out,
                     time.perf_counter() - start)
     return 0
 

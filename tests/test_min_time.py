@@ -222,6 +222,16 @@ def test_cli_writes_the_spec_files(tmp_path):
     header = (out / "profiles.csv").read_text().splitlines()[0]
     assert header == "t_s,z_min_curve_m,z_constant_speed_m,z_optimal_m"
     assert (out / "loads.csv").read_text().splitlines()[0] == "t_s,case,Fx_N,Fy_N,tau_z_Nm"
+    # the compliant-contact validation of every profile: constant speed breaks the rigid
+    # compatibility at first contact, so under contact it overloads case a
+    cv = s["contact_validation"]
+    assert cv["stiffness_N_m"] == s["task"]["contact"]["stiffness_N_m"]
+    for name in ("min_curve", "constant_speed", "optimal"):
+        assert set(cv[name]["cases"]) == set(s["cases"])
+        for per_case in cv[name]["cases"].values():
+            assert {"peak_load", "peak_ratio", "crossing_s"} <= set(per_case)
+    assert cv["constant_speed"]["cases"]["a"]["peak_ratio"] > 1.0
+    assert cv["constant_speed"]["safe"] is False and "UNSAFE" in cv["constant_speed"]["finding"]
 
 
 @pytest.mark.parametrize("args, status, field", [

@@ -1,0 +1,84 @@
+"""Validation of a profile under the compliant contact (issue 4).
+
+The plan assumes the loads sit at their allowable values whether or not the peg presses on
+the chamfer (SPEC §3). Here the profile, as exported, drives every case through the compliant
+contact of `models.contact`; what the chamfer really pushes with is compared with the
+allowable loads. A peak above them means the virtual-load assumption is unsafe for that
+profile and case: a finding to report, not an error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from models.contact import ContactLaw, ContactResponse, simulate_contact
+from models.scara import ScaraModel
+from ocp.baseline import SampledProfile
+from ocp.cases import Case
+
+SETTLE = 0.5   # the simulation runs this fraction of the crossing time past the last sample
+
+
+@dataclass
+class ContactValidation:
+    profile: str
+    law: ContactLaw
+    responses: list[ContactResponse]
+
+    @property
+    def peak_ratio(self) -> np.ndarray:
+        """Per case, the largest |load| / allowable over the run."""
+        return np.array([r.peak_ratio for r in self.responses])
+
+    @property
+    def crossing(self) -> np.ndarray:
+        """Per case, the time the peg is in the hole with the contact released (nan: not
+        within the run)."""
+        return np.array([r.crossing for r in self.responses])
+
+    @property
+    def worst(self) -> int:
+        return int(np.argmax(self.peak_ratio))
+
+    @property
+    def safe(self) -> bool:
+        return bool(np.all(self.peak_ratio <= 1.0))
+
+    def per_case(self) -> dict:
+        """Plain numbers per case for summary.yaml."""
+        out = {}
+        for r in self.responses:
+            peak = r.peak_load
+            out[r.case.name] = {
+                "peak_load": {"Fx_N": float(peak[0]), "Fy_N": float(peak[1]),
+                              "tau_z_Nm": float(peak[2])},
+                "peak_ratio": float(r.peak_ratio),
+                "peak_vertical_reaction_N": float(r.reaction.max()),
+                "max_penetration_m": float(max(r.penetration.max(), 0.0)),
+                "crossing_s": None if np.isnan(r.crossing) else float(r.crossing),
+            }
+        return out
+
+    def finding(self, virtual_loads: bool = True) -> str:
+        """One plain sentence on whether the profile is safe under the compliant contact;
+        `virtual_loads`: the profile was planned under the virtual-load assumption."""
+        k = f"k_c = {self.law.stiffness:.3g} N/m"
+        if self.safe:
+            return (f"{self.profile}: safe under the compliant contact ({k}): largest load "
+                    f"{self.peak_ratio.max():.2f} of the allowable (case "
+                    f"{self.responses[self.worst].case.name})")
+        over = [f"{r.case.name} {r.peak_ratio:.2f}x" for r in self.responses if r.peak_ratio > 1]
+        return (f"{self.profile}: UNSAFE under the compliant contact ({k}): the contact load "
+                f"exceeds the allowable in {len(over)} of {len(self.responses)} cases "
+                f"({', '.join(over)})"
+                + ("; the virtual-load assumption does not hold for it" if virtual_loads else ""))
+
+
+def validate_in_contact(model: ScaraModel, cases: list[Case], law: ContactLaw,
+                        profile: SampledProfile, refine: int = 10) -> ContactValidation:
+    """Every case driven by the exported profile through the compliant contact."""
+    responses = simulate_contact(model, cases, law, profile.t, profile.z, refine=refine,
+                                 settle=SETTLE * profile.t[-1])
+    return ContactValidation(profile=profile.name, law=law, responses=responses)
