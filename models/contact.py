@@ -158,11 +158,21 @@ class ContactResponse:
     vertical: np.ndarray     # per contact, λ_j (n, n_f)
     lateral: np.ndarray      # per contact, its lateral force on the peg (n, n_f)
     crossing: float          # first time with z ≥ h and every contact released, or nan
+    assessed_until: float    # peaks are taken up to the crossing, at the latest this time
 
     @property
     def normal(self) -> np.ndarray:
         """Per contact, the force normal to the face, N_j = λ_j / cos α (n, n_f)."""
         return self.vertical * np.sqrt(1.0 + self.case.tan_alpha**2)
+
+    @property
+    def crossing_phase(self) -> np.ndarray:
+        """The samples up to the crossing (all, if the case has not crossed): once the peg is
+        in the hole with the chamfer released, what follows is contact with the hole's wall,
+        which this model does not describe."""
+        end = min(self.crossing, self.assessed_until) if np.isfinite(self.crossing) else (
+            self.assessed_until)
+        return self.t <= end
 
     @property
     def load_ratio(self) -> np.ndarray:
@@ -172,20 +182,28 @@ class ContactResponse:
 
     @property
     def peak_ratio(self) -> float:
-        return float(self.load_ratio.max())
+        """The largest load / allowable during the chamfer crossing."""
+        return float(self.load_ratio[self.crossing_phase].max())
 
     @property
     def peak_load(self) -> np.ndarray:
-        """The largest |Fx|, |Fy|, |τz| over the run."""
-        return np.abs(self.w).max(axis=0)
+        """The largest |Fx|, |Fy|, |τz| during the chamfer crossing."""
+        return np.abs(self.w[self.crossing_phase]).max(axis=0)
+
+    @property
+    def peak_reaction(self) -> float:
+        """The largest vertical reaction during the chamfer crossing, N."""
+        return float(self.reaction[self.crossing_phase].max())
 
 
 def simulate_contact(model: ScaraModel, cases: list[Case], law: ContactLaw, t: np.ndarray,
                      z: np.ndarray, refine: int = 10, settle: float = 0.0,
-                     linear: bool = False) -> list[ContactResponse]:
+                     assess: float | None = None, linear: bool = False
+                     ) -> list[ContactResponse]:
     """Every case under the commanded insertion z (samples at t, linear in between, held
     after the last), the robot at rest at θ0 at t[0], reported `refine` times per sample
-    interval and for `settle` seconds after the last sample.
+    interval and for `settle` seconds after the last sample; peak loads are assessed up to
+    each case's crossing, at most `assess` seconds (default: settle) after the last sample.
 
     All cases are one stacked system with z as an extra state driven by the sample slopes;
     CVODES (BDF) restarts at every sample, where the command has a kink. A contact onset
@@ -204,16 +222,20 @@ def simulate_contact(model: ScaraModel, cases: list[Case], law: ContactLaw, t: n
     scale = np.r_[np.tile(state_scale(model), n), max(float(np.max(np.abs(z))), 1e-9)]
     sim = Simulator(stacked, scale, reltol=CONTACT_RELTOL)
     slopes = np.diff(z) / np.diff(t)
-    t_end = t[-1] + settle
-    knots = np.r_[t, t_end] if settle > 0.0 else t
-    command = LoadHistory(knots, np.r_[slopes, 0.0][:, None] if settle > 0.0 else slopes[:, None])
-    grid = np.concatenate([np.linspace(a, b, refine + 1)[:-1] for a, b in
-                           zip(knots[:-1], knots[1:])] + [knots[-1:]])
+    command = LoadHistory(t, slopes[:, None])
+    grid = np.concatenate([np.linspace(a, b, refine + 1)[:-1] for a, b in zip(t[:-1], t[1:])])
+    if settle > 0.0:   # z held: one more piece, reported at the profile's finest spacing
+        step = np.median(np.diff(t)) / refine
+        command = LoadHistory(np.r_[t, t[-1] + settle], np.r_[slopes, 0.0][:, None])
+        grid = np.r_[grid, t[-1] + np.linspace(0.0, settle, int(np.ceil(settle / step)) + 1)]
+    else:
+        grid = np.r_[grid, t[-1]]
     x0 = np.r_[np.zeros(6 * n), z[0]]
     resp = sim.simulate(x0, command, grid)
     zs = resp.x[:, -1]
     zdots = command.at(resp.t)[:, 0]
-    zdots[-1] = 0.0 if settle > 0.0 else slopes[-1]
+    if settle > 0.0:
+        zdots[resp.t >= t[-1]] = 0.0
     out = []
     for i, (c, f) in enumerate(zip(cases, funcs)):
         xi = resp.x[:, 6 * i:6 * i + 6]
@@ -223,5 +245,6 @@ def simulate_contact(model: ScaraModel, cases: list[Case], law: ContactLaw, t: n
         out.append(ContactResponse(
             case=c, t=resp.t, z=zs, x=xi, w=F[:, :3], reaction=F[:, 3], penetration=F[:, 4],
             faces=f.faces, vertical=F[:, 5:5 + n_f], lateral=F[:, 5 + n_f:5 + 2 * n_f],
-            crossing=float(resp.t[crossed[0]]) if crossed.size else np.nan))
+            crossing=float(resp.t[crossed[0]]) if crossed.size else np.nan,
+            assessed_until=t[-1] + (settle if assess is None else min(assess, settle))))
     return out

@@ -39,3 +39,7 @@ contact:                 # the compliant contact that validates profiles (models
                          # (steel parts with a compliant gripper: 1e6-1e8; see MODEL.md)
   damping_s_m: 0.2       # c_c: Hunt-Crossley damping, lambda = k_c p (1 + c_c dp/dt);
                          # 0.2 s/m lies in the 0.1-0.5 s/m reported for steel on steel
+
+approach:                # the approach stage before the chamfer (studies.experiment, issue 5)
+  height_m: 0.025        # assumed: the paper gives none; 25 mm makes its 5 % constant-speed
+                         # cycle (0.025 m/s with the robot file's assumed 0.5 m/s) about 1 s

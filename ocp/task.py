@@ -45,6 +45,7 @@ class Task:
     z_axis_limits: bool
     contact_stiffness: float   # k_c, N/m, of the compliant contact (models/contact.py)
     contact_damping: float     # c_c, s/m (Hunt–Crossley)
+    approach_height: float     # m above first contact where the approach starts (assumed)
     raw: dict               # every input as used, defaults filled in (for summary.yaml)
 
     @property
@@ -100,7 +101,7 @@ def load_task(path: str | Path | None = None, **overrides: Any) -> Task:
 def parse_task(raw: dict) -> Task:
     """Check a complete task mapping; every problem is a one-line InputError."""
     check_keys(raw, {"chamfer_deg", "peg_width_m", "misalignment", "loads", "cases", "signs",
-                     "z_axis_limits", "contact"}, set(), "task")
+                     "z_axis_limits", "contact", "approach"}, set(), "task")
     chamfer_deg = number(raw["chamfer_deg"], "task.chamfer_deg")
     if not 0.0 < chamfer_deg < 90.0:
         raise InputError(f"task.chamfer_deg: must lie strictly between 0 and 90, got {chamfer_deg:g}")
@@ -146,11 +147,15 @@ def parse_task(raw: dict) -> Task:
     c_c = number(contact["damping_s_m"], "task.contact.damping_s_m")
     if c_c < 0.0:
         raise InputError(f"task.contact.damping_s_m: must not be negative, got {c_c:g}")
+    approach = raw["approach"]
+    check_keys(approach, {"height_m"}, set(), "task.approach")
+    approach_height = _positive(approach["height_m"], "task.approach.height_m")
 
     return Task(chamfer=float(alpha), peg_width=b, d=d, rho=rho, dtheta=dtheta, load_mode=mode,
                 normal_max=normal_max, mu=mu, Fx=Fx, Fy=Fy, tau_z=tau_z,
                 cases=_parse_cases(raw["cases"]), signs=signs,
                 z_axis_limits=raw["z_axis_limits"], contact_stiffness=k_c, contact_damping=c_c,
+                approach_height=approach_height,
                 raw=copy.deepcopy(raw))
 
 

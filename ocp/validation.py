@@ -55,7 +55,7 @@ class ContactValidation:
                 "peak_load": {"Fx_N": float(peak[0]), "Fy_N": float(peak[1]),
                               "tau_z_Nm": float(peak[2])},
                 "peak_ratio": float(r.peak_ratio),
-                "peak_vertical_reaction_N": float(r.reaction.max()),
+                "peak_vertical_reaction_N": r.peak_reaction,
                 "max_penetration_m": float(max(r.penetration.max(), 0.0)),
                 "crossing_s": None if np.isnan(r.crossing) else float(r.crossing),
             }
@@ -77,8 +77,12 @@ class ContactValidation:
 
 
 def validate_in_contact(model: ScaraModel, cases: list[Case], law: ContactLaw,
-                        profile: SampledProfile, refine: int = 10) -> ContactValidation:
-    """Every case driven by the exported profile through the compliant contact."""
+                        profile: SampledProfile, refine: int = 10,
+                        watch: float = SETTLE) -> ContactValidation:
+    """Every case driven by the exported profile through the compliant contact. Peak loads
+    are assessed up to each case's crossing, at most SETTLE times the profile's duration after
+    its end (z held at H); crossings are watched for `watch` (≥ SETTLE) times the duration."""
+    T = profile.t[-1]
     responses = simulate_contact(model, cases, law, profile.t, profile.z, refine=refine,
-                                 settle=SETTLE * profile.t[-1])
+                                 settle=max(watch, SETTLE) * T, assess=SETTLE * T)
     return ContactValidation(profile=profile.name, law=law, responses=responses)
