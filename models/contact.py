@@ -71,9 +71,10 @@ class ContactFunctions:
     """CasADi Functions of one case under contact, built once.
 
     ode(x, u) -> ẋ of the robot pressed by the chamfer, u = [z, ż] the commanded insertion;
-    forces(x, u) -> [w (3), reaction, penetration max_j p_j, λ_j (n_f), lateral_j (n_f)]:
-    the hand load in {H}, the vertical reaction on the insertion axis, and per contact j its
-    vertical multiplier λ_j and the lateral force it puts on the peg.
+    forces(x, u) -> [w (3), reaction, max_j p_j, N_j, lateral_j, vertical_j (n_f each)]:
+    the hand load in {H}, the vertical reaction on the insertion axis, the deepest
+    penetration, and per contact j the force normal to its face, and the lateral and vertical
+    components of the force it puts on the peg (friction included).
     """
 
     ode: ca.Function
@@ -107,8 +108,7 @@ def contact_functions(model: ScaraModel, case: Case, law: ContactLaw,
         contacts.append(("corner", None, r))
 
     w = ca.SX.zeros(3)
-    reaction = ca.SX(0)
-    pens, lams, laterals = [], [], []
+    pens, normals, laterals, verticals = [], [], [], []
     z_c = ca.fmin(z, h)
     zdot_c = ca.if_else(z < h - Z_TOUCH, zdot, 0.0)
     for _, j, c in contacts:
@@ -118,22 +118,24 @@ def contact_functions(model: ScaraModel, case: Case, law: ContactLaw,
         lam = ca.if_else(p > 0, ca.fmax(0.0, law.stiffness * p * (1.0 + law.damping * p_rate)),
                          0.0)
         load = lam * grad
-        lateral = lam * tan_a
+        lateral = lam * tan_a if j is not None else ca.SX(0)
+        vertical = lam
         if j is not None and law.friction > 0.0:
             # the peg's corner slides along the face at s_j Δ̇_j cos α + ż sin α (down the face
-            # toward alignment is positive); friction μ N opposes it
+            # toward alignment is positive); friction μ N = μ λ / cos α opposes it
             sin_a = tan_a * cos_a
             slide = case.signs[j] * delta_rate[j] * cos_a + zdot_c * sin_a
-            sigma = ca.tanh(slide / V_SLIP)
-            load[j] -= case.signs[j] * law.friction * sigma * lam
-            lateral -= law.friction * sigma * lam
-            reaction += law.friction * sigma * lam * tan_a
+            friction = law.friction * ca.tanh(slide / V_SLIP) * lam
+            load[j] -= case.signs[j] * friction
+            lateral -= friction
+            vertical += friction * tan_a
         w += load
-        reaction += lam
         pens.append(p)
-        lams.append(lam)
+        normals.append(lam / cos_a)
         laterals.append(lateral)
-    out = ca.vertcat(w, reaction, ca.mmax(ca.vertcat(*pens)), *lams, *laterals)
+        verticals.append(vertical)
+    out = ca.vertcat(w, sum(verticals), ca.mmax(ca.vertcat(*pens)), *normals, *laterals,
+                     *verticals)
     out = ca.substitute(out, ca.vertcat(delta, delta_rate),
                         ca.vertcat(ca.DM(model.J0) @ x[:3], ca.DM(model.J0) @ x[3:]))
     base = model.ode_linear if linear else model.ode
@@ -155,15 +157,11 @@ class ContactResponse:
     reaction: np.ndarray     # vertical reaction on the insertion axis (n,)
     penetration: np.ndarray  # the deepest contact's p_j (n,); ≤ 0 when free
     faces: tuple[str, ...]
-    vertical: np.ndarray     # per contact, λ_j (n, n_f)
-    lateral: np.ndarray      # per contact, its lateral force on the peg (n, n_f)
+    normal: np.ndarray       # per contact, the force normal to the face N_j (n, n_f)
+    lateral: np.ndarray      # per contact, the lateral component of its force on the peg
+    vertical: np.ndarray     # per contact, the vertical component (sums to `reaction`)
     crossing: float          # first time with z ≥ h and every contact released, or nan
     assessed_until: float    # peaks are taken up to the crossing, at the latest this time
-
-    @property
-    def normal(self) -> np.ndarray:
-        """Per contact, the force normal to the face, N_j = λ_j / cos α (n, n_f)."""
-        return self.vertical * np.sqrt(1.0 + self.case.tan_alpha**2)
 
     @property
     def crossing_phase(self) -> np.ndarray:
@@ -189,6 +187,11 @@ class ContactResponse:
     def peak_load(self) -> np.ndarray:
         """The largest |Fx|, |Fy|, |τz| during the chamfer crossing."""
         return np.abs(self.w[self.crossing_phase]).max(axis=0)
+
+    @property
+    def peak_normal(self) -> np.ndarray:
+        """Per contact, the largest force normal to the face during the crossing, N."""
+        return self.normal[self.crossing_phase].max(axis=0)
 
     @property
     def peak_reaction(self) -> float:
@@ -244,7 +247,8 @@ def simulate_contact(model: ScaraModel, cases: list[Case], law: ContactLaw, t: n
         crossed = np.flatnonzero((zs >= c.depth * (1 - 1e-9)) & (F[:, 4] <= 0.0))
         out.append(ContactResponse(
             case=c, t=resp.t, z=zs, x=xi, w=F[:, :3], reaction=F[:, 3], penetration=F[:, 4],
-            faces=f.faces, vertical=F[:, 5:5 + n_f], lateral=F[:, 5 + n_f:5 + 2 * n_f],
+            faces=f.faces, normal=F[:, 5:5 + n_f], lateral=F[:, 5 + n_f:5 + 2 * n_f],
+            vertical=F[:, 5 + 2 * n_f:5 + 3 * n_f],
             crossing=float(resp.t[crossed[0]]) if crossed.size else np.nan,
             assessed_until=t[-1] + (settle if assess is None else min(assess, settle))))
     return out

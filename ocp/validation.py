@@ -17,8 +17,32 @@ from models.contact import ContactLaw, ContactResponse, simulate_contact
 from models.scara import ScaraModel
 from ocp.baseline import SampledProfile
 from ocp.cases import Case
+from ocp.task import Task
 
 SETTLE = 0.5   # the simulation runs this fraction of the crossing time past the last sample
+
+
+@dataclass(frozen=True)
+class LoadLimits:
+    """The allowable loads of both load modes (SPEC §2): lateral Fx, Fy, τz as given in the
+    task, and the normal-force limit on a face (with τz as given)."""
+
+    Fx: float
+    Fy: float
+    tau_z: float
+    normal_max: float
+
+    @classmethod
+    def of(cls, task: Task) -> LoadLimits:
+        return cls(Fx=task.Fx, Fy=task.Fy, tau_z=task.tau_z, normal_max=task.normal_max)
+
+    def ratios(self, r: ContactResponse) -> dict[str, float]:
+        """Peak load / allowable in each mode, over the acting directions during the crossing."""
+        peak = np.where(r.case.acting, r.peak_load, 0.0)
+        lateral = max(peak[0] / self.Fx, peak[1] / self.Fy, peak[2] / self.tau_z)
+        faces = [n for n, f in zip(r.peak_normal, r.faces) if f != "corner"]
+        contact = max([peak[2] / self.tau_z] + [n / self.normal_max for n in faces])
+        return {"lateral": float(lateral), "contact": float(contact)}
 
 
 @dataclass
@@ -26,6 +50,7 @@ class ContactValidation:
     profile: str
     law: ContactLaw
     responses: list[ContactResponse]
+    limits: LoadLimits | None = None
 
     @property
     def peak_ratio(self) -> np.ndarray:
@@ -56,6 +81,8 @@ class ContactValidation:
                               "tau_z_Nm": float(peak[2])},
                 "peak_ratio": float(r.peak_ratio),
                 "peak_vertical_reaction_N": r.peak_reaction,
+                "peak_normal_N": {f: float(n) for f, n in zip(r.faces, r.peak_normal)},
+                **({"peak_ratio_by_mode": self.limits.ratios(r)} if self.limits else {}),
                 "max_penetration_m": float(max(r.penetration.max(), 0.0)),
                 "crossing_s": None if np.isnan(r.crossing) else float(r.crossing),
             }
@@ -78,11 +105,12 @@ class ContactValidation:
 
 def validate_in_contact(model: ScaraModel, cases: list[Case], law: ContactLaw,
                         profile: SampledProfile, refine: int = 10,
-                        watch: float = SETTLE) -> ContactValidation:
+                        watch: float = SETTLE, limits: LoadLimits | None = None
+                        ) -> ContactValidation:
     """Every case driven by the exported profile through the compliant contact. Peak loads
     are assessed up to each case's crossing, at most SETTLE times the profile's duration after
     its end (z held at H); crossings are watched for `watch` (≥ SETTLE) times the duration."""
     T = profile.t[-1]
     responses = simulate_contact(model, cases, law, profile.t, profile.z, refine=refine,
                                  settle=max(watch, SETTLE) * T, assess=SETTLE * T)
-    return ContactValidation(profile=profile.name, law=law, responses=responses)
+    return ContactValidation(profile=profile.name, law=law, responses=responses, limits=limits)

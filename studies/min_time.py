@@ -33,7 +33,7 @@ from ocp.baseline import Baseline, SampledProfile, plan_baseline
 from ocp.cases import Case, build_cases
 from ocp.min_time import MinTimePlanner, MinTimeResult
 from ocp.task import Task, load_task
-from ocp.validation import ContactValidation, validate_in_contact
+from ocp.validation import ContactValidation, LoadLimits, validate_in_contact
 from ocp.verification import Verification, verify
 from studies._cli import Progress, common_arguments, run, staged_output
 from studies.cases import plot_allowable, task_arguments
@@ -81,11 +81,12 @@ def solve(model: ScaraModel, task: Task, cases: list[Case], N: int, linear: bool
     say(f"contact validation: every profile through the compliant contact "
         f"(k_c = {law.stiffness:.3g} N/m)")
     contact: dict[str, ContactValidation] = {}
+    limits = LoadLimits.of(task)
     for p in profiles:
         same = next((v for q, v in zip(profiles, contact.values())
                      if np.array_equal(q.t, p.t) and np.array_equal(q.z, p.z)), None)
-        contact[p.name] = (ContactValidation(p.name, law, same.responses) if same else
-                           validate_in_contact(model, cases, law, p))
+        contact[p.name] = (ContactValidation(p.name, law, same.responses, limits) if same else
+                           validate_in_contact(model, cases, law, p, limits=limits))
     return baseline, result, checks, contact
 
 

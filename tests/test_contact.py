@@ -53,7 +53,7 @@ def test_face_force_is_normal_to_the_face_without_friction(model, mu):
     r = simulate_contact(model, [case], contact_law(task), profile.t, profile.z)[0]
     on = r.vertical[:, 0] > 1.0                                # in contact, above 1 N
     assert on.sum() > 100
-    lateral, vertical = r.lateral[on, 0], r.reaction[on]
+    lateral, vertical = r.lateral[on, 0], r.vertical[on, 0]
     alpha = np.radians(30.0)
     angle_from_normal = alpha - np.arctan2(lateral, vertical)
     # the peg slides down the face at Δ̇x cos α + ż sin α ≥ Δ̇x cos α: beyond 20 V_SLIP the
@@ -62,7 +62,11 @@ def test_face_force_is_normal_to_the_face_without_friction(model, mu):
     assert sliding.sum() > 50
     np.testing.assert_allclose(angle_from_normal[sliding], np.arctan(mu), atol=1e-9)
     np.testing.assert_allclose(r.w[on, 0], lateral, rtol=1e-12)
-    np.testing.assert_allclose(r.normal[on, 0], r.vertical[on, 0] / np.cos(alpha), rtol=1e-12)
+    np.testing.assert_allclose(r.reaction[on], vertical, rtol=1e-12)   # one face only
+    # the normal force is the face force's component along the normal
+    np.testing.assert_allclose(r.normal[on, 0][sliding],
+                               (lateral * np.sin(alpha) + vertical * np.cos(alpha))[sliding],
+                               rtol=1e-9)
 
 
 def test_rigid_infeasible_constant_speed_overloads_the_parts(model, case_a_plan):

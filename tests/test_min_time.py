@@ -231,6 +231,11 @@ def test_cli_writes_the_spec_files(tmp_path):
         for per_case in cv[name]["cases"].values():
             assert {"peak_load", "peak_ratio", "crossing_s"} <= set(per_case)
     assert cv["constant_speed"]["cases"]["a"]["peak_ratio"] > 1.0
+    # at 45° without friction N_max sin α = 25 N = Fx_N: both load modes give the same ratio,
+    # and a face's normal force is its lateral load / sin α
+    a = cv["constant_speed"]["cases"]["a"]
+    assert a["peak_ratio_by_mode"]["lateral"] == pytest.approx(a["peak_ratio_by_mode"]["contact"])
+    assert a["peak_normal_N"]["x"] == pytest.approx(a["peak_load"]["Fx_N"] / np.sin(np.pi / 4))
     assert cv["constant_speed"]["safe"] is False and "UNSAFE" in cv["constant_speed"]["finding"]
 
 
