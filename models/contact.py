@@ -161,7 +161,13 @@ class ContactResponse:
     lateral: np.ndarray      # per contact, the lateral component of its force on the peg
     vertical: np.ndarray     # per contact, the vertical component (sums to `reaction`)
     crossing: float          # first time with z ≥ h and every contact released, or nan
+    hand_jacobian: np.ndarray  # J_H(θ0), for the deflections
     assessed_until: float    # peaks are taken up to the crossing, at the latest this time
+
+    @property
+    def deflection(self) -> np.ndarray:
+        """The hand's deflection Δ = J_H(θ0) q = [Δx, Δy, Δθz] (Eqs. 8–9), (n, 3)."""
+        return self.x[:, :3] @ self.hand_jacobian.T
 
     @property
     def crossing_phase(self) -> np.ndarray:
@@ -250,5 +256,6 @@ def simulate_contact(model: ScaraModel, cases: list[Case], law: ContactLaw, t: n
             faces=f.faces, normal=F[:, 5:5 + n_f], lateral=F[:, 5 + n_f:5 + 2 * n_f],
             vertical=F[:, 5 + 2 * n_f:5 + 3 * n_f],
             crossing=float(resp.t[crossed[0]]) if crossed.size else np.nan,
+            hand_jacobian=np.asarray(model.J0),
             assessed_until=t[-1] + (settle if assess is None else min(assess, settle))))
     return out

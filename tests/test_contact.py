@@ -33,7 +33,7 @@ def test_deflection_converges_to_the_rigid_solution_like_one_over_k(model, case_
         r = simulate_contact(model, [case], contact_law(task, k), profile.t, profile.z)[0]
         rigid = step_response(model, case.load_step, r.t)
         dx_rigid = rigid.x[:, :3] @ model.J0[0]
-        dx = r.x[:, :3] @ model.J0[0]
+        dx = r.deflection[:, 0]
         during = r.t <= profile.crossing
         err[k] = np.abs(dx - dx_rigid)[during].max()
         pen[k] = r.penetration.max()
@@ -84,3 +84,19 @@ def test_bad_contact_law_is_refused():
         ContactLaw(stiffness=0.0, damping=0.2, friction=0.0)
     with pytest.raises(InputError, match="task.contact.damping_s_m: must not be negative"):
         load_task(**{"contact.damping_s_m": -1.0})
+
+
+def test_a_profile_arriving_from_above_the_chamfer(model, case_a_plan):
+    """Started 10 µm above first contact at 5 mm/s, the robot stays at rest and unloaded until
+    z = 0; from there the loads are those of the same speed started at first contact."""
+    task, case, _ = case_a_plan
+    v, lead = 5e-3, 10e-6
+    t = np.linspace(0.0, 6e-3, 601)
+    law = contact_law(task)
+    above = simulate_contact(model, [case], law, t, v * t - lead)[0]
+    at = simulate_contact(model, [case], law, t, v * t)[0]
+    before = above.t < lead / v - 1e-12
+    assert np.all(above.w[before] == 0.0) and np.all(above.x[before] == 0.0)
+    shifted = np.interp(at.t, above.t - lead / v, above.reaction)
+    inside = at.t <= above.t[-1] - lead / v
+    np.testing.assert_allclose(shifted[inside], at.reaction[inside], atol=1e-6 * at.reaction.max())
