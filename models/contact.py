@@ -66,57 +66,62 @@ def contact_law(task, stiffness: float | None = None) -> ContactLaw:
                       damping=task.contact_damping, friction=task.mu)
 
 
-@dataclass(frozen=True)
-class ContactFunctions:
-    """CasADi Functions of one case under contact, built once.
+def _pos(x, eps: float | None):
+    """max(x, 0), or its smooth version (x + √(x² + ε²))/2 for the optimiser."""
+    return ca.fmax(x, 0.0) if eps is None else 0.5 * (x + ca.sqrt(x * x + eps * eps))
 
-    ode(x, u) -> ẋ of the robot pressed by the chamfer, u = [z, ż] the commanded insertion;
-    forces(x, u) -> [w (3), reaction, max_j p_j, N_j, lateral_j, vertical_j (n_f each)]:
-    the hand load in {H}, the vertical reaction on the insertion axis, the deepest
-    penetration, and per contact j the force normal to its face, and the lateral and vertical
-    components of the force it puts on the peg (friction included).
+
+def _min(a, b, eps: float | None):
+    return ca.fmin(a, b) if eps is None else a - _pos(a - b, eps)
+
+
+def contact_loads(case: Case, law: ContactLaw, smooth: float | None = None) -> ca.Function:
+    """loads(Δ, Δ̇, [z, ż]) -> [w (3), reaction, max_j p_j, N_j, lateral_j, vertical_j]:
+    the chamfer's load on the hand in {H}, the vertical reaction on the insertion axis, the
+    deepest penetration, and per contact j the force normal to its face and the lateral and
+    vertical components of its force on the peg (friction included).
+
+    Robot-independent: Δ is the hand's deflection. `smooth` = ε (m) replaces every max/min
+    and the contact switch by a smooth version with that width, for the optimiser (§11 of
+    MODEL.md); None is the exact law the simulations use.
     """
-
-    ode: ca.Function
-    forces: ca.Function
-    faces: tuple[str, ...]   # "x", "y" or "corner", one per contact
-
-
-def contact_functions(model: ScaraModel, case: Case, law: ContactLaw,
-                      linear: bool = False) -> ContactFunctions:
-    x = ca.SX.sym("x", 6)
+    delta = ca.SX.sym("delta", 3)
+    delta_rate = ca.SX.sym("delta_rate", 3)
     u = ca.SX.sym("u", 2)
     z, zdot = u[0], u[1]
-    delta = ca.SX.sym("delta", 3)          # symbols, so that ∇_Δ c_j is a plain gradient
-    delta_rate = ca.SX.sym("delta_rate", 3)
     tan_a = case.tan_alpha
     cos_a = 1.0 / np.sqrt(1.0 + tan_a**2)
     dx, dy, dth = case.misalignment
     sx, sy, sth = case.signs
     D = max(dx, dy)
     h = case.depth
+    eps_angle = None if smooth is None else smooth / case.peg_width
 
     r = ca.SX(0)
     if dth > 0.0:
-        r = lift_up(dth, case.peg_width, tan_a) - lift_up(ca.fmax(dth - sth * delta[2], 0.0),
-                                                          case.peg_width, tan_a)
+        r = lift_up(dth, case.peg_width, tan_a) - lift_up(
+            _pos(dth - sth * delta[2], eps_angle), case.peg_width, tan_a)
     contacts: list[tuple[str, int | None, ca.SX]] = []
     for name, j, d_j, s_j in (("x", 0, dx, sx), ("y", 1, dy, sy)):
         if d_j > 0.0:
-            contacts.append((name, j, tan_a * ca.fmin(D - d_j + s_j * delta[j], D) + r))
+            contacts.append((name, j, tan_a * _min(D - d_j + s_j * delta[j], D, smooth) + r))
     if not contacts:
         contacts.append(("corner", None, r))
 
     w = ca.SX.zeros(3)
     pens, normals, laterals, verticals = [], [], [], []
-    z_c = ca.fmin(z, h)
-    zdot_c = ca.if_else(z < h - Z_TOUCH, zdot, 0.0)
+    z_c = _min(z, h, smooth)
+    zdot_c = (ca.if_else(z < h - Z_TOUCH, zdot, 0.0) if smooth is None
+              else ca.jacobian(z_c, z) * zdot)
     for _, j, c in contacts:
         grad = ca.gradient(c, delta)
         p = z_c - c
         p_rate = zdot_c - ca.dot(grad, delta_rate)
-        lam = ca.if_else(p > 0, ca.fmax(0.0, law.stiffness * p * (1.0 + law.damping * p_rate)),
-                         0.0)
+        if smooth is None:
+            lam = ca.if_else(p > 0, ca.fmax(0.0, law.stiffness * p * (1.0 + law.damping * p_rate)),
+                             0.0)
+        else:   # the damping factor stays near 1 (c_c ṗ ≈ 1e-2) and is not clipped
+            lam = law.stiffness * _pos(p, smooth) * (1.0 + law.damping * p_rate)
         load = lam * grad
         lateral = lam * tan_a if j is not None else ca.SX(0)
         vertical = lam
@@ -136,13 +141,40 @@ def contact_functions(model: ScaraModel, case: Case, law: ContactLaw,
         verticals.append(vertical)
     out = ca.vertcat(w, sum(verticals), ca.mmax(ca.vertcat(*pens)), *normals, *laterals,
                      *verticals)
-    out = ca.substitute(out, ca.vertcat(delta, delta_rate),
-                        ca.vertcat(ca.DM(model.J0) @ x[:3], ca.DM(model.J0) @ x[3:]))
+    return ca.Function(f"contact_loads_{case.name}", [delta, delta_rate, u], [out],
+                       ["delta", "delta_rate", "u"], ["loads"])
+
+
+def contact_faces(case: Case) -> tuple[str, ...]:
+    """The contacts of a case, in the order of `contact_loads`' per-contact outputs."""
+    faces = tuple(n for n, d in zip("xy", case.misalignment[:2]) if d > 0.0)
+    return faces or ("corner",)
+
+
+@dataclass(frozen=True)
+class ContactFunctions:
+    """CasADi Functions of one case of the robot under contact, built once.
+
+    ode(x, u) -> ẋ of the robot pressed by the chamfer, u = [z, ż] the commanded insertion;
+    forces(x, u) -> the outputs of `contact_loads` at the robot's deflection.
+    """
+
+    ode: ca.Function
+    forces: ca.Function
+    faces: tuple[str, ...]   # "x", "y" or "corner", one per contact
+
+
+def contact_functions(model: ScaraModel, case: Case, law: ContactLaw,
+                      linear: bool = False) -> ContactFunctions:
+    x = ca.SX.sym("x", 6)
+    u = ca.SX.sym("u", 2)
+    J0 = ca.DM(model.J0)
+    out = contact_loads(case, law)(J0 @ x[:3], J0 @ x[3:], u)
     base = model.ode_linear if linear else model.ode
     ode = ca.Function(f"contact_ode_{case.name}", [x, u], [base(x, out[:3])], ["x", "u"],
                       ["xdot"])
     forces = ca.Function(f"contact_forces_{case.name}", [x, u], [out], ["x", "u"], ["forces"])
-    return ContactFunctions(ode=ode, forces=forces, faces=tuple(c[0] for c in contacts))
+    return ContactFunctions(ode=ode, forces=forces, faces=contact_faces(case))
 
 
 @dataclass
