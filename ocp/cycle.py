@@ -100,7 +100,8 @@ def collocation_matrix(degree: int) -> tuple[np.ndarray, np.ndarray]:
 
 def interval_function(plant: CyclePlant, degree: int, scales: tuple[float, float, float]
                       ) -> ca.Function:
-    """(xk, inner, xnext, zk, vk, uk, h) -> (residual (n_x, d), load ratio (3, d)), all scaled.
+    """(xk, inner, xnext, zk, vk, uk, h) -> (residual (n_x, d), load ratio (n_acting, d)),
+    all scaled.
 
     z within the interval is the double integrator's exact z_k + v_k τh + u_k (τh)²/2."""
     n_x = plant.implicit.size1_in(0)
@@ -112,8 +113,7 @@ def interval_function(plant: CyclePlant, degree: int, scales: tuple[float, float
     zk, vk, uk, h = (ca.SX.sym(n) for n in ("zk", "vk", "uk", "h"))
     S = ca.DM(plant.x_scale)
     P = ca.horzcat(xk, inner, xnext) * ca.repmat(S, 1, degree + 1)
-    allow = np.where(np.isfinite(plant.allowable), plant.allowable, 1.0)
-    acting = np.isfinite(plant.allowable).astype(float)
+    acting = np.flatnonzero(np.isfinite(plant.allowable))   # bound only the loads that act
     res, ratio = [], []
     for j in range(1, degree + 1):
         t = tau[j] * h
@@ -123,7 +123,7 @@ def interval_function(plant: CyclePlant, degree: int, scales: tuple[float, float
         w = plant.loads(y[:3], y[3:], ca.vertcat(z, zdot))[:3]
         xdot = P @ ca.DM(D[:, j]) / h
         res.append(plant.implicit(P[:, j], xdot, w) / ca.DM(plant.residual_scale))
-        ratio.append(w / ca.DM(allow) * ca.DM(acting))
+        ratio.append(w[acting] / ca.DM(plant.allowable[acting]))
     return ca.Function(f"cycle_interval_{plant.name}", [xk, inner, xnext, zk, vk, uk, h],
                        [ca.horzcat(*res), ca.horzcat(*ratio)])
 
