@@ -35,12 +35,14 @@ def pytest_terminal_summary(terminalreporter):
     tr.section("optimal versus heuristic profiles (default task)")
     tr.write_line(f"{'chamfer':>7} {'loads':<8} {'T_min ms':>10} {'T_opt ms':>10} {'gain':>9} "
                   f"{'NLP T/T_min-1':>13} {'iter':>4} {'solve s':>7} {'viol min-curve m':>16} "
-                  f"{'viol optimal m':>14} {'viol const m':>12}  status")
+                  f"{'viol optimal m':>14} {'viol const m':>12} {'contact peak/allow: min-curve':>29} "
+                  f"{'optimal':>7} {'const':>5}  status")
     for r in sorted(COMPARISON, key=lambda r: (r["mode"], r["chamfer"])):
         tr.write_line(f"{r['chamfer']:7.0f} {r['mode']:<8} {r['T_min'] * 1e3:10.6f} "
                       f"{r['T_opt'] * 1e3:10.6f} {r['gain']:9.2e} {r['nlp_rel']:13.2e} "
                       f"{r['iterations']:4d} {r['solve_s']:7.2f} {r['viol_min']:16.2e} "
-                      f"{r['viol_opt']:14.2e} {r['viol_const']:12.2e}  {r['status']}")
+                      f"{r['viol_opt']:14.2e} {r['viol_const']:12.2e} {r['peak_min']:29.2f} "
+                      f"{r['peak_opt']:7.2f} {r['peak_const']:5.2f}  {r['status']}")
 
 
 def pytest_configure(config):

@@ -12,12 +12,14 @@ import pytest
 import yaml
 from conftest import COMPARISON, ROOT
 
+from models.contact import contact_law
 from models.simulation import state_scale
 from ocp.baseline import plan_baseline
 from ocp.cases import build_cases
 from ocp.min_time import MinTimePlanner
 from ocp.task import load_task
 from ocp.transcription import CollocatedCase, Guess, MinTimeTranscription
+from ocp.validation import validate_in_contact
 from ocp.verification import simulate_dop853, verify
 
 # --------------------------------------------------------------------------------------------
@@ -84,7 +86,17 @@ def plans(model):
             checks = {p.name: verify(model, cases, p, cache=cache)
                       for p in (b.min_curve, b.constant_speed, r.profile)}
             out[(chamfer, mode)] = (cases, b, r, checks)
+            # the compliant-contact validation, as the command line reports it
+            task = load_task(chamfer_deg=chamfer, **{"loads.mode": mode})
+            law = contact_law(task)
+            peak = {p.name: validate_in_contact(model, cases, law, p).peak_ratio.max()
+                    for p in (b.min_curve, b.constant_speed)}
+            peak["optimal"] = (peak["min_curve"] if np.array_equal(r.profile.z, b.min_curve.z)
+                               else validate_in_contact(model, cases, law,
+                                                        r.profile).peak_ratio.max())
             COMPARISON.append({
+                "peak_min": peak["min_curve"], "peak_opt": peak["optimal"],
+                "peak_const": peak["constant_speed"],
                 "chamfer": chamfer, "mode": mode, "T_min": b.reference.crossing,
                 "T_opt": r.crossing, "gain": 1 - r.crossing / b.reference.crossing,
                 "nlp_rel": r.T_nlp / b.reference.crossing - 1,
