@@ -33,7 +33,7 @@ from models.contact import ContactLaw, contact_loads
 from models.scara import ScaraModel
 from models.simulation import state_scale
 from ocp.cases import Case
-from ocp.transcription import IPOPT_OPTIONS, radau_points
+from ocp.transcription import IPOPT_OPTIONS, collocation_matrix, radau_points
 
 SMOOTH = 2e-9   # m: width of the smoothed contact switch: k_c ε / 2 = 0.01 N at 1e7 N/m
 MARGIN = 5e-3   # the loads the optimiser plans with stay this fraction below the allowable
@@ -83,19 +83,6 @@ def robot_plants(model: ScaraModel, cases: list[Case], law: ContactLaw,
                        loads=contact_loads(c, law, smooth),
                        allowable=np.where(c.acting, c.allowable, np.inf), x_scale=S,
                        residual_scale=residual_scale) for c in cases]
-
-
-def collocation_matrix(degree: int) -> tuple[np.ndarray, np.ndarray]:
-    """τ = [0, Radau points] and D[r, j], the derivative at τ_j of the Lagrange basis r."""
-    tau = np.r_[0.0, radau_points(degree)]
-    D = np.zeros((degree + 1, degree + 1))
-    for r in range(degree + 1):
-        basis = np.poly1d([1.0])
-        for s in range(degree + 1):
-            if s != r:
-                basis *= np.poly1d([1.0, -tau[s]]) / (tau[r] - tau[s])
-        D[r] = np.polyder(basis)(tau)
-    return tau, D
 
 
 def interval_function(plant: CyclePlant, degree: int, scales: tuple[float, float, float]

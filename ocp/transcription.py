@@ -90,6 +90,20 @@ def radau_points(degree: int) -> np.ndarray:
     return np.array(ca.collocation_points(degree, "radau"))
 
 
+def collocation_matrix(degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """τ = [0, Radau points] and D[r, j], the derivative at τ_j of the Lagrange polynomial
+    that is 1 at τ_r."""
+    tau = np.r_[0.0, radau_points(degree)]
+    D = np.zeros((degree + 1, degree + 1))
+    for r in range(degree + 1):
+        basis = np.poly1d([1.0])
+        for s in range(degree + 1):
+            if s != r:
+                basis *= np.poly1d([1.0, -tau[s]]) / (tau[r] - tau[s])
+        D[r] = np.polyder(basis)(tau)
+    return tau, D
+
+
 def collocation_residual(implicit: ca.Function, degree: int, x_scale: np.ndarray,
                          residual_scale: np.ndarray) -> ca.Function:
     """F at the d collocation points of one interval, scaled; inputs scaled too.
@@ -98,15 +112,7 @@ def collocation_residual(implicit: ca.Function, degree: int, x_scale: np.ndarray
     end (the last Radau point), the load and the interval length.
     """
     n_x, n_w = implicit.size1_in(0), implicit.size1_in(2)
-    tau = np.r_[0.0, radau_points(degree)]
-    # D[r, j]: derivative at τ_j of the Lagrange polynomial that is 1 at τ_r
-    D = np.zeros((degree + 1, degree + 1))
-    for r in range(degree + 1):
-        basis = np.poly1d([1.0])
-        for s in range(degree + 1):
-            if s != r:
-                basis *= np.poly1d([1.0, -tau[s]]) / (tau[r] - tau[s])
-        D[r] = np.polyder(basis)(tau)
+    _, D = collocation_matrix(degree)
     xk = ca.SX.sym("xk", n_x)
     inner = ca.SX.sym("inner", n_x, degree - 1)
     xnext = ca.SX.sym("xnext", n_x)
