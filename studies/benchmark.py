@@ -1,16 +1,21 @@
 """Speed of the minimum-time problem: medians over repeated runs.
 
     python -m studies.benchmark [--repeats 5] [-N 50 100 200] [--dynamics both]
+    python -m studies.benchmark --sweep [--points 100] [--repeats 1]
 
 For each N and each robot model inside the optimiser (nonlinear, linearised) on the default
 task: the NLP build time, IPOPT's solve time and iterations, T*, and the verification time
 (DOP853 on the 10x finer grid); the baseline (step responses, min-curve) is timed once per
-repeat. A benchmark, not a test: it prints, it does not assert.
+repeat. With --sweep: a chamfer × friction sweep (10 × 10 points by default) through
+`studies.sweep`, with one worker and with one per core: points per second, and the median
+time per point. A benchmark, not a test: it prints, it does not assert.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 
 import numpy as np
@@ -23,6 +28,34 @@ from ocp.min_time import MinTimePlanner
 from ocp.task import load_task
 from ocp.verification import verify
 from studies._cli import Progress, run
+from studies.sweep import grid, run_sweep
+
+
+def sweep_benchmark(points: int, repeats: int, say: Progress) -> int:
+    """Points per second of a chamfer (30–75°) × friction (0–0.45) sweep, one worker against
+    one per core; medians over `repeats` sweeps (each sweep is minutes, so 1 by default)."""
+    side = max(1, int(round(np.sqrt(points))))
+    pts = grid({"chamfer_deg": list(np.linspace(30.0, 75.0, side)),
+                "mu": list(np.linspace(0.0, 0.45, side))})
+    workers = os.cpu_count() or 1
+    print(f"sweep of {len(pts)} points (chamfer 30-75 deg x mu 0-0.45), N = 100, "
+          f"{workers}-core machine; medians of {repeats} sweep(s)")
+    print(f"{'workers':>7} {'warm start':>10} {'total s':>8} {'points/s':>9} {'s/point':>8} "
+          f"{'ok':>4} {'failed':>6}")
+    for n in sorted({1, workers}):
+        totals, per_point, ok = [], [], 0
+        for k in range(repeats):
+            say(f"sweep with {n} worker(s), run {k + 1}")
+            start = time.perf_counter()
+            rows = run_sweep(pts, workers=n, progress=False)
+            totals.append(time.perf_counter() - start)
+            per_point += [r["elapsed_s"] for r in rows]
+            ok = sum(r["status"] == "ok" for r in rows)
+        total = float(np.median(totals))
+        print(f"{n:7d} {'no':>10} {total:8.1f} {len(pts) / total:9.2f} "
+              f"{np.median(per_point):8.2f} {ok:4d} {len(pts) - ok:6d}")
+    print("warm start from a neighbour and reuse of the built NLP are not implemented yet")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,8 +65,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("-N", type=int, nargs="+", default=[50, 100, 200])
     parser.add_argument("--dynamics", choices=("both", "nonlinear", "linearised"), default="both")
     parser.add_argument("--quiet", action="store_true")
+    parser.add_argument("--sweep", action="store_true", help="benchmark the sweep engine")
+    parser.add_argument("--points", type=int, default=100,
+                        help="--sweep: points, as a square chamfer × friction grid")
     args = parser.parse_args(argv)
     say = Progress(args.quiet)
+    if args.sweep:
+        return sweep_benchmark(args.points, args.repeats if "--repeats" in (argv or sys.argv)
+                               else 1, say)
     model = ScaraModel(load_robot())
     cases = build_cases(load_task())
     models = {"both": (False, True), "nonlinear": (False,), "linearised": (True,)}[args.dynamics]

@@ -70,7 +70,7 @@ def claims(model: ScaraModel, r: Response, w: np.ndarray, reach: float = 5e-5) -
     ]
 
 
-def _figures(out: Path, model: ScaraModel, r: Response, w: np.ndarray) -> None:
+def plot_responses(out: Path, model: ScaraModel, r: Response, w: np.ndarray) -> None:
     t_ms = r.t * 1e3
     n = len(r.t)
     tau = np.array(model.joint_torque.map(n)(r.x.T, np.tile(w[:, None], (1, n)))).T
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = claims(model, r, w)
     with staged_output(args.out) as out:
         _write_csv(out / "responses.csv", model, r, w)
-        _figures(out, model, r, w)
+        plot_responses(out, model, r, w)
     if not args.quiet:
         f = model.natural_frequencies() / (2 * np.pi)
         print(f"{model.robot.name} at θ0 = {np.degrees(model.theta0).round(2)} deg; "

@@ -1,0 +1,269 @@
+"""Parameter sweeps of the minimum-time insertion (issue 6).
+
+    python -m studies.sweep --param chamfer_deg=15:75:13 --param mu=0,0.1,0.2,0.3 --out DIR
+    python -m studies.sweep --file sweep.yaml --out DIR
+
+Every point of the grid (the product of the parameters' values) is the main command's job:
+the baseline (step responses, min-curve), the minimum-time problem solved from it, the
+verification by DOP853 and, with --contact, the validation under the compliant contact. A
+parameter is a task field by its dotted name (`loads.mu`, `misalignment.d_m`; the short
+names `chamfer_deg`, `mu`, `d_m`, `rho`, `dtheta_rad`, `normal_max_N` are accepted) or a
+robot field as `robot.<name>` (`robot.I2`, `robot.k2` for one joint stiffness). Values are
+`start:stop:count` (evenly spaced, both ends included) or a comma list.
+
+Points run in a process pool, one worker per core by default, with a progress line per
+point. A point that fails — bad input (a chamfer on which the peg wedges, say), an infeasible
+task, a solver error — is recorded with its status and message and does not stop the sweep.
+Writes results.csv (one row per point) and points.yaml (each point's summary numbers).
+
+Not done yet (issue 6 lists them): the built NLP is not reused across points with the swept
+values as parameters, and solves are not warm-started from a neighbour; each point builds
+its own problem (0.3 s of its 4–5 s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from models.contact import contact_law
+from models.errors import InfeasibleError, InputError
+from models.parameters import read_yaml
+from models.robot import DEFAULT_ROBOT, load_robot
+from models.scara import ScaraModel
+from ocp.baseline import plan_baseline
+from ocp.cases import build_cases
+from ocp.min_time import MinTimePlanner
+from ocp.task import load_task
+from ocp.validation import validate_in_contact
+from ocp.verification import verify
+from studies._cli import run, staged_output
+
+ALIASES = {"chamfer_deg": "chamfer_deg", "mu": "loads.mu", "d_m": "misalignment.d_m",
+           "rho": "misalignment.rho", "dtheta_rad": "misalignment.dtheta_rad",
+           "normal_max_N": "loads.normal_max_N", "mode": "loads.mode"}
+ROBOT_VECTORS = {"k1": ("k", 0), "k2": ("k", 1), "k3": ("k", 2),
+                 "c1": ("c", 0), "c2": ("c", 1), "c3": ("c", 2)}
+
+
+def parse_values(spec: str, name: str) -> list:
+    """`start:stop:count` or a comma list; numbers where they parse, text otherwise."""
+    if ":" in spec:
+        parts = spec.split(":")
+        try:
+            start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
+        except (ValueError, IndexError):
+            raise InputError(f"--param {name}: expected start:stop:count, got {spec!r}") from None
+        if len(parts) != 3 or count < 1:
+            raise InputError(f"--param {name}: expected start:stop:count, got {spec!r}")
+        return [float(v) for v in np.linspace(start, stop, count)]
+    out = []
+    for item in spec.split(","):
+        item = item.strip()
+        try:
+            out.append(float(item))
+        except ValueError:
+            out.append(item)
+    if not out or any(v == "" for v in out):
+        raise InputError(f"--param {name}: empty value in {spec!r}")
+    return out
+
+
+def parse_param(text: str) -> tuple[str, list]:
+    if "=" not in text:
+        raise InputError(f"--param: expected name=values, got {text!r}")
+    name, spec = text.split("=", 1)
+    return name.strip(), parse_values(spec.strip(), name.strip())
+
+
+def grid(params: dict[str, list]) -> list[dict]:
+    """Every combination, the first parameter varying slowest."""
+    names = list(params)
+    return [dict(zip(names, combo)) for combo in itertools.product(*params.values())]
+
+
+def point_inputs(point: dict, task_path: Path | None, robot_path: Path | None):
+    """The task and robot of one point (InputError for a bad name or value)."""
+    task_overrides, robot_changes = {}, {}
+    for name, value in point.items():
+        if name.startswith("robot."):
+            field = name[len("robot."):]
+            robot_changes[field] = value
+        else:
+            task_overrides[ALIASES.get(name, name)] = value
+    task = load_task(task_path, **task_overrides)
+    robot = load_robot(robot_path or DEFAULT_ROBOT)
+    if robot_changes:
+        changes = {}
+        for field, value in robot_changes.items():
+            if field in ROBOT_VECTORS:
+                vec, j = ROBOT_VECTORS[field]
+                current = list(changes.get(vec, getattr(robot, vec)))
+                current[j] = float(value)
+                changes[vec] = tuple(current)
+            elif field in robot.as_dict() and field != "name":
+                changes[field] = float(value)
+            else:
+                raise InputError(f"--param robot.{field}: unknown robot field")
+        robot = robot.replace(**changes)
+    return task, robot
+
+
+def evaluate(point: dict, task_path: Path | None = None, robot_path: Path | None = None,
+             N: int = 100, contact: bool = False) -> dict:
+    """One point: the main command's numbers, or its status and message if it fails."""
+    start = time.perf_counter()
+    row: dict = {**point, "status": "ok", "message": ""}
+    try:
+        task, robot = point_inputs(point, task_path, robot_path)
+        model = ScaraModel(robot)
+        cases = build_cases(task)
+        b = plan_baseline(model, cases)
+        result = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=N).plan(b)
+        check = verify(model, cases, result.profile)
+        row.update({
+            "T_min_s": b.reference.crossing, "T_opt_s": result.crossing,
+            "gain": 1.0 - result.crossing / b.reference.crossing,
+            "worst_case": cases[b.worst].name, "H_m": b.H,
+            "vertical_reaction_N": task.vertical_reaction(),
+            "allowable_lateral_N": task.allowable_lateral()[0],
+            "ipopt_status": result.solution.status, "iterations": result.solution.iterations,
+            "solve_s": result.solution.solve_s, "max_violation_m": check.max_violation,
+            "fallback": result.fallback})
+        if contact:
+            v = validate_in_contact(model, cases, contact_law(task), result.profile)
+            row.update({"contact_peak_ratio": float(v.peak_ratio.max()),
+                        "contact_worst_case": cases[v.worst].name})
+    except InputError as exc:
+        row.update(status="bad_input", message=str(exc))
+    except InfeasibleError as exc:
+        row.update(status="infeasible", message=str(exc))
+    except Exception as exc:  # noqa: BLE001 - a sweep records any failure and goes on
+        row.update(status="error", message=f"{type(exc).__name__}: {exc}")
+    row["elapsed_s"] = time.perf_counter() - start
+    return row
+
+
+def _evaluate_star(args: tuple) -> dict:
+    return evaluate(*args)
+
+
+def run_sweep(points: list[dict], task_path: Path | None = None, robot_path: Path | None = None,
+              N: int = 100, contact: bool = False, workers: int | None = None,
+              progress: bool = True) -> list[dict]:
+    """All points, in grid order in the result, in parallel over `workers` processes
+    (default: one per core; 1 runs in this process)."""
+    workers = workers or os.cpu_count() or 1
+    jobs = [(p, task_path, robot_path, N, contact) for p in points]
+    rows: list[dict | None] = [None] * len(points)
+    start = time.perf_counter()
+
+    def report(done: int, row: dict) -> None:
+        if progress:
+            elapsed = time.perf_counter() - start
+            shown = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                              for k, v in row.items() if k in points[0])
+            print(f"… [{done}/{len(points)}] {elapsed:6.1f} s  {shown}: {row['status']}",
+                  file=sys.stderr, flush=True)
+
+    if workers == 1:
+        for i, job in enumerate(jobs):
+            rows[i] = _evaluate_star(job)
+            report(i + 1, rows[i])
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = {pool.submit(_evaluate_star, job): i for i, job in enumerate(jobs)}
+            for done, future in enumerate(as_completed(futures), 1):
+                rows[futures[future]] = future.result()
+                report(done, rows[futures[future]])
+    return [r for r in rows if r is not None]
+
+
+def write_results(out: Path, rows: list[dict]) -> None:
+    fields: list[str] = []
+    for r in rows:
+        fields += [k for k in r if k not in fields]
+    with (out / "results.csv").open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    clean = [{k: (v.item() if hasattr(v, "item") else v) for k, v in r.items()} for r in rows]
+    (out / "points.yaml").write_text(yaml.safe_dump(clean, sort_keys=False, allow_unicode=True))
+
+
+def arguments(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m studies.sweep", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--param", action="append", default=[], help="name=values (repeat)")
+    parser.add_argument("--file", type=Path, help="YAML sweep file: {params: {name: values}}")
+    parser.add_argument("--task", type=Path, default=None, help="base task file")
+    parser.add_argument("--robot", type=Path, default=None, help="base robot file")
+    parser.add_argument("-N", type=int, default=100, help="collocation intervals (default 100)")
+    parser.add_argument("--contact", action="store_true",
+                        help="also validate each optimum under the compliant contact")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="processes (default: one per core)")
+    parser.add_argument("--out", type=Path, default=Path("results/sweep"))
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+    params: dict[str, list] = {}
+    if args.file:
+        data = read_yaml(args.file, "sweep")
+        if not isinstance(data, dict) or not isinstance(data.get("params"), dict):
+            raise InputError(f"sweep.params: expected a mapping of parameter: values in "
+                             f"{args.file}")
+        for name, values in data["params"].items():
+            params[name] = (parse_values(values, name) if isinstance(values, str)
+                            else list(values if isinstance(values, list) else [values]))
+    for text in args.param:
+        name, values = parse_param(text)
+        params[name] = values
+    if not params:
+        raise InputError("--param: give at least one parameter (or --file)")
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers: at least 1, got {args.workers}")
+    args.params = params
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = arguments(argv)
+    points = grid(args.params)
+    # every name must be known before hours of work: check the first point's inputs
+    first = {k: v[0] for k, v in args.params.items()}
+    for name in first:
+        if not name.startswith("robot."):
+            field = ALIASES.get(name, name)
+            try:
+                load_task(args.task, **{field: first[name]})
+            except InputError as exc:
+                if "unknown field" in str(exc):
+                    raise
+    start = time.perf_counter()
+    rows = run_sweep(points, args.task, args.robot, args.N, args.contact, args.workers,
+                     progress=not args.quiet)
+    with staged_output(args.out) as out:
+        write_results(out, rows)
+    if not args.quiet:
+        ok = sum(r["status"] == "ok" for r in rows)
+        print(f"{len(rows)} points, {ok} ok, {len(rows) - ok} recorded as failed; "
+              f"{time.perf_counter() - start:.1f} s; wrote results.csv, points.yaml to "
+              f"{args.out}")
+        for r in rows:
+            if r["status"] != "ok":
+                print(f"  {r['status']}: " + ", ".join(f"{k}={r[k]}" for k in args.params)
+                      + f": {r['message']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(run(main))

@@ -1,0 +1,67 @@
+"""The sweep engine (issue 6): grid specs, failures recorded in place, the command line."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+
+import pytest
+from conftest import ROOT
+
+from models.errors import InputError
+from studies.sweep import grid, parse_param, parse_values, point_inputs, run_sweep
+
+
+def test_value_specs():
+    assert parse_values("15:75:13", "chamfer_deg")[:3] == [15.0, 20.0, 25.0]
+    assert parse_values("15:75:13", "chamfer_deg")[-1] == 75.0
+    assert parse_values("0,0.1,0.2", "mu") == [0.0, 0.1, 0.2]
+    assert parse_values("lateral,contact", "mode") == ["lateral", "contact"]
+    assert parse_param("mu=0,0.3") == ("mu", [0.0, 0.3])
+    for bad in ("1:2", "1:2:x", "1:2:0", "0,,1"):
+        with pytest.raises(InputError, match="--param mu"):
+            parse_values(bad, "mu")
+    pts = grid({"a": [1, 2], "b": [3, 4, 5]})
+    assert len(pts) == 6 and pts[0] == {"a": 1, "b": 3} and pts[-1] == {"a": 2, "b": 5}
+
+
+def test_point_inputs_reach_task_and_robot():
+    task, robot = point_inputs({"chamfer_deg": 30.0, "mu": 0.2, "robot.I2": 0.08,
+                                "robot.k2": 1e4}, None, None)
+    assert task.chamfer == pytest.approx(0.5235987755982988) and task.mu == 0.2
+    assert robot.I2 == 0.08 and robot.k[1] == 1e4
+    with pytest.raises(InputError, match="robot.wheel"):
+        point_inputs({"robot.wheel": 1.0}, None, None)
+    with pytest.raises(InputError, match="unknown field"):
+        point_inputs({"loads.colour": 1.0}, None, None)
+
+
+def test_a_failed_point_in_the_middle_is_recorded_and_the_sweep_goes_on():
+    """μ = 1.2 at 45° wedges the peg: that point is a refused input, its neighbours solve;
+    the result keeps the grid order although the pool finishes them in any order."""
+    points = [{"chamfer_deg": 45.0, "mu": 0.0}, {"chamfer_deg": 45.0, "mu": 1.2},
+              {"chamfer_deg": 50.0, "mu": 0.0}]
+    rows = run_sweep(points, N=40, workers=2, progress=False)
+    assert [r["status"] for r in rows] == ["ok", "bad_input", "ok"]
+    assert [(r["chamfer_deg"], r["mu"]) for r in rows] == [(45.0, 0.0), (45.0, 1.2), (50.0, 0.0)]
+    assert "task.loads.mu" in rows[1]["message"] and "wedges" in rows[1]["message"]
+    assert rows[0]["T_opt_s"] <= rows[0]["T_min_s"] * (1 + 1e-6)
+    assert rows[0]["max_violation_m"] < 1e-9
+
+
+def test_sweep_cli(tmp_path):
+    out = tmp_path / "sw"
+    p = subprocess.run([sys.executable, "-m", "studies.sweep", "--param", "chamfer_deg=40,45",
+                        "--param", "d_m=5e-5", "-N", "30", "--workers", "1", "--out", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    with (out / "results.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [float(r["chamfer_deg"]) for r in rows] == [40.0, 45.0]
+    assert all(r["status"] == "ok" for r in rows)
+    assert (out / "points.yaml").exists()
+    bad = subprocess.run([sys.executable, "-m", "studies.sweep", "--param", "colour=1",
+                          "--out", str(tmp_path / "bad")], cwd=ROOT, capture_output=True,
+                         text=True, timeout=60)
+    assert bad.returncode == 2 and "colour" in bad.stderr and not (tmp_path / "bad").exists()
