@@ -86,7 +86,7 @@ held = [row["verdict"] for row in table]
 order = np.argsort(b.step_crossing)[::-1]
 print(
     f"The model reproduces the paper's qualitative findings: of claims 1–4, "
-    f"{held.count('holds')} hold and {len(held) - held.count('holds')} hold only in part "
+    f"{held.count('holds')} hold and {len(held) - held.count('holds')} only in part "
     f"({', '.join(r['claim'][:1] for r in table if r['verdict'] != 'holds')}). "
     f"Case {worst.name} ({worst.label}) is the worst, as the paper says (claim 5): it needs "
     f"{b.step_crossing[b.worst] * 1e3:.3f} ms to cross, "

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 
 import numpy as np
@@ -61,7 +60,8 @@ def sweep_benchmark(points: int, repeats: int, say: Progress) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m studies.benchmark", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=None,
+                        help="runs per median (default 5; 1 with --sweep)")
     parser.add_argument("-N", type=int, nargs="+", default=[50, 100, 200])
     parser.add_argument("--dynamics", choices=("both", "nonlinear", "linearised"), default="both")
     parser.add_argument("--quiet", action="store_true")
@@ -71,8 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     say = Progress(args.quiet)
     if args.sweep:
-        return sweep_benchmark(args.points, args.repeats if "--repeats" in (argv or sys.argv)
-                               else 1, say)
+        return sweep_benchmark(args.points, args.repeats or 1, say)
+    args.repeats = args.repeats or 5
     model = ScaraModel(load_robot())
     cases = build_cases(load_task())
     models = {"both": (False, True), "nonlinear": (False,), "linearised": (True,)}[args.dynamics]

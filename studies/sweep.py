@@ -8,7 +8,9 @@ the baseline (step responses, min-curve), the minimum-time problem solved from i
 verification by DOP853 and, with --contact, the validation under the compliant contact. A
 parameter is a task field by its dotted name (`loads.mu`, `misalignment.d_m`; the short
 names `chamfer_deg`, `mu`, `d_m`, `rho`, `dtheta_rad`, `normal_max_N` are accepted) or a
-robot field as `robot.<name>` (`robot.I2`, `robot.k2` for one joint stiffness). Values are
+robot field as `robot.<name>` (`robot.I2`, `robot.k2` for one joint stiffness), or the hole's
+place in the workspace, `hole.x_m`, `hole.y_m`, `hole.phi_deg`, `hole.elbow` (±1), which
+sets the configuration θ0 by inverse kinematics. Values are
 `start:stop:count` (evenly spaced, both ends included) or a comma list.
 
 Points run in a process pool, one worker per core by default, with a progress line per
@@ -37,6 +39,7 @@ import yaml
 
 from models.contact import contact_law
 from models.errors import InfeasibleError, InputError
+from models.kinematics import hand_position, joint_angles
 from models.parameters import read_yaml
 from models.robot import DEFAULT_ROBOT, load_robot
 from models.scara import ScaraModel
@@ -93,9 +96,11 @@ def grid(params: dict[str, list]) -> list[dict]:
 
 def point_inputs(point: dict, task_path: Path | None, robot_path: Path | None):
     """The task and robot of one point (InputError for a bad name or value)."""
-    task_overrides, robot_changes = {}, {}
+    task_overrides, robot_changes, hole = {}, {}, {}
     for name, value in point.items():
-        if name.startswith("robot."):
+        if name.startswith("hole."):
+            hole[name[len("hole."):]] = value
+        elif name.startswith("robot."):
             field = name[len("robot."):]
             robot_changes[field] = value
         else:
@@ -115,6 +120,16 @@ def point_inputs(point: dict, task_path: Path | None, robot_path: Path | None):
             else:
                 raise InputError(f"--param robot.{field}: unknown robot field")
         robot = robot.replace(**changes)
+    if hole:
+        unknown = set(hole) - {"x_m", "y_m", "phi_deg", "elbow"}
+        if unknown:
+            raise InputError(f"--param hole.{sorted(unknown)[0]}: unknown; hole.x_m, hole.y_m, "
+                             "hole.phi_deg, hole.elbow")
+        x0, y0, phi0 = hand_position(robot, np.array(robot.theta0))
+        theta = joint_angles(robot, float(hole.get("x_m", x0)), float(hole.get("y_m", y0)),
+                             np.radians(float(hole["phi_deg"])) if "phi_deg" in hole else phi0,
+                             int(hole.get("elbow", 1 if robot.theta0[1] > 0 else -1)))
+        robot = robot.replace(theta0=tuple(float(v) for v in theta))
     return task, robot
 
 

@@ -6,6 +6,7 @@ import csv
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from conftest import ROOT
 
@@ -65,3 +66,26 @@ def test_sweep_cli(tmp_path):
                           "--out", str(tmp_path / "bad")], cwd=ROOT, capture_output=True,
                          text=True, timeout=60)
     assert bad.returncode == 2 and "colour" in bad.stderr and not (tmp_path / "bad").exists()
+
+
+@pytest.mark.parametrize("elbow", [1, -1])
+def test_inverse_kinematics_puts_the_hand_at_the_hole(robot, elbow):
+    """Forward kinematics of the returned angles (the spec's formula, in the conftest's
+    hand_point) gives back the hole and the hand angle."""
+    from conftest import hand_point, paper_params
+
+    from models.kinematics import joint_angles
+    x, y, phi = 0.45, 0.30, np.radians(150.0)
+    theta = joint_angles(robot, x, y, phi, elbow)
+    assert np.sign(theta[1]) == elbow
+    np.testing.assert_allclose(hand_point(theta, paper_params(robot)), [x, y], atol=1e-12)
+    assert theta.sum() == pytest.approx(phi)
+    with pytest.raises(InputError, match="hole"):
+        joint_angles(robot, 5.0, 0.0, phi)
+
+
+def test_hole_parameters_set_the_configuration():
+    from models.kinematics import hand_position
+    _, robot = point_inputs({"hole.x_m": 0.4, "hole.y_m": 0.35, "hole.elbow": -1}, None, None)
+    x, y, _ = hand_position(robot, np.array(robot.theta0))
+    assert (x, y) == (pytest.approx(0.4), pytest.approx(0.35)) and robot.theta0[1] < 0
