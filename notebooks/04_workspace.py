@@ -74,7 +74,14 @@ print(f"Over the {len(ok)} positions solved, the crossing takes from "
       f"elbow {worst['hole.elbow']:+d}), a factor {worst['T_opt_s'] / best['T_opt_s']:.2f}; "
       f"the worst case is {', '.join(cases)} depending on the place. A fixture at the fastest "
       f"place found crosses {1 - best['T_opt_s'] / worst['T_opt_s']:.0%} faster than at the "
-      f"slowest." + ("" if not [r for r in rows if r["status"] != "ok"] else
+      f"slowest. "
+      + (lambda g: f"The optimiser beats the paper's min-curve by up to {g['gain']:.1%} (at "
+                   f"({g['hole.x_m']:.2f}, {g['hole.y_m']:.2f}) m, elbow {g['hole.elbow']:+d}: "
+                   f"{g['T_min_s'] * 1e3:.3f} -> {g['T_opt_s'] * 1e3:.3f} ms), where the robot's "
+                   "coupling makes partial loads faster than the full step"
+                   if g["gain"] > 1e-4 else "The min-curve is optimal at every place solved")(
+          max(ok, key=lambda r: r["gain"]))
+      + "." + ("" if not [r for r in rows if r["status"] != "ok"] else
                      f" {len(rows) - len(ok)} positions failed: "
                      + "; ".join(sorted({r['message'][:90] for r in rows
                                          if r['status'] != 'ok'}))))

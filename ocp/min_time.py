@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from models.errors import InfeasibleError
 from models.scara import ScaraModel
 from models.simulation import LoadHistory, state_scale
 from ocp.baseline import Baseline, SampledProfile, largest_profile, limit, limits_margin
@@ -139,15 +140,26 @@ class MinTimePlanner:
             extra = limits_margin(self.H, v_max, a_max)
             horizon = 1.25 * max(sol.T, T_base) + extra
             grid = np.linspace(0.0, horizon, int(np.ceil(horizon / dt_export)) + 1)
-            responses = [respond(self.model, c, ld, grid) for c, ld in zip(self.cases, loads)]
-            candidate, _, fine, fine_responses = largest_profile(
-                "optimal", responses, self.H, dt_export, refine, loads, self.model, extra)
-            if np.isfinite(v_max) or np.isfinite(a_max):
+            try:
+                responses = [respond(self.model, c, ld, grid)
+                             for c, ld in zip(self.cases, loads)]
+                candidate, _, fine, fine_responses = largest_profile(
+                    "optimal", responses, self.H, dt_export, refine, loads, self.model, extra)
+            except (RuntimeError, InfeasibleError) as exc:
+                # the optimal loads give no admissible sampled profile: never hand it out
+                candidate, reason = None, str(exc)
+            if candidate is None:
+                pass
+            elif np.isfinite(v_max) or np.isfinite(a_max):
                 g = np.vstack([r.g for r in fine_responses])
                 depths = np.array([c.depth for c in self.cases])
                 candidate = limit(candidate, fine, g, depths, self.H, v_max, a_max)
                 candidate.name = "optimal"
-            if candidate.crossing <= T_base * (1 + ACCEPT):
+            if candidate is None:
+                fallback = True
+                status = (f"{sol.status}; the optimal loads' profile could not be sampled "
+                          f"admissibly ({reason}): baseline returned")
+            elif candidate.crossing <= T_base * (1 + ACCEPT):
                 profile, crossing = candidate, candidate.crossing
             else:
                 fallback = True

@@ -13,6 +13,7 @@ import yaml
 from conftest import COMPARISON, ROOT
 
 from models.contact import contact_law
+from models.scara import ScaraModel
 from models.simulation import state_scale
 from ocp.baseline import plan_baseline
 from ocp.cases import build_cases
@@ -21,6 +22,7 @@ from ocp.task import load_task
 from ocp.transcription import CollocatedCase, Guess, MinTimeTranscription
 from ocp.validation import validate_in_contact
 from ocp.verification import simulate_dop853, verify
+from studies.sweep import point_inputs
 
 # --------------------------------------------------------------------------------------------
 # An analytic optimum solved by the same transcription
@@ -286,3 +288,40 @@ def test_optimum_under_z_axis_limits_is_admissible(model, robot):
     assert check.max_violation < 1e-9 and check.max_load_violation == 0.0
     z = r.profile.z[r.profile.t <= r.crossing]
     assert np.all(np.diff(z) >= -1e-15)
+
+
+# --------------------------------------------------------------------------------------------
+# Away from the paper's configuration the full step is not always optimal
+# --------------------------------------------------------------------------------------------
+
+AWAY = {"hole.elbow": 1, "hole.x_m": -0.08201074796187513, "hole.y_m": 0.4902176005086436}
+
+
+def away_from_default():
+    task, robot = point_inputs(AWAY, None, None)
+    model = ScaraModel(robot)
+    cases = build_cases(task)
+    return model, cases, plan_baseline(model, cases)
+
+
+def test_optimum_beats_the_paper_profile_away_from_the_default_configuration():
+    """With the hole at (−0.082, 0.490) m the robot's coupling makes partial loads faster
+    than the full step for the worst case (f): the optimiser's profile crosses about 15 %
+    earlier than the min-curve, and the independent DOP853 re-simulation confirms it obeys
+    the crossing rule and the load bounds."""
+    model, cases, b = away_from_default()
+    r = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=100).plan(b)
+    assert r.solution.success and not r.fallback and not r.certified, r.status
+    assert r.crossing < 0.9 * b.reference.crossing
+    check = verify(model, cases, r.profile)
+    assert check.max_violation < 1e-9 and check.max_load_violation == 0.0
+
+
+def test_an_optimum_that_cannot_be_sampled_admissibly_falls_back_to_the_baseline():
+    """At N = 40 the same point's optimal loads give a profile that the sampler cannot make
+    admissible: the baseline is handed out, and the status says why."""
+    model, cases, b = away_from_default()
+    r = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=40).plan(b)
+    assert r.fallback and "could not be sampled" in r.status
+    assert r.crossing == b.reference.crossing
+    assert np.array_equal(r.profile.z, b.reference.z)
