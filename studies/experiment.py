@@ -99,36 +99,69 @@ def strategy_numbers(s: Strategy, responses: list[ContactResponse]) -> dict:
 
 
 def claims(task: Task, case: str, slow: dict, fast: dict, slow_fraction: float) -> list[dict]:
-    """Claims 6 and 7 (ERRATA) against the model's numbers for the drawn case."""
-    a, b = slow["cases"][case]["first_contact_peak"], fast["cases"][case]["first_contact_peak"]
+    """Claims 6 and 7 (ERRATA) against the model's numbers: the drawn case's, and over every
+    case that has the quantity (the paper's misalignment is unknown, so a verdict must not
+    hang on the case chosen for the figures)."""
     fz_allow = allowable_vertical(task)
-    cut_z, cut_m, cut_y = (reduction(a[k], b[k]) for k in ("Fz_N", "tau_z_Nm", "Fy_N"))
+    names = list(slow["cases"])
+
+    def peaks(k: str) -> list[tuple[str, float, float]]:
+        """(case, first-contact peak at constant speed, with the varying speed) where the
+        constant-speed peak is not zero."""
+        out = []
+        for c in names:
+            a = slow["cases"][c]["first_contact_peak"][k]
+            b = fast["cases"][c]["first_contact_peak"][k]
+            if a > 1e-9:
+                out.append((c, a, b))
+        return out
+
+    def cuts(k: str) -> dict[str, float]:
+        return {c: reduction(a, b) for c, a, b in peaks(k)}
+
+    def span(values: dict[str, float]) -> str:
+        v = list(values.values())
+        return f"{min(v):+.0%} to {max(v):+.0%} over {len(v)} cases"
+
+    fz, tz, fy = cuts("Fz_N"), cuts("tau_z_Nm"), cuts("Fy_N")
+    over = [a / fz_allow for _, a, _ in peaks("Fz_N")]
+    a = slow["cases"][case]["first_contact_peak"]
+    b = fast["cases"][case]["first_contact_peak"]
     ratio = fast["cycle_s"] / slow["cycle_s"]
     pct = f"{slow_fraction:.0%}"
+    less = [c for c in fy if fy[c] < fz[c]]
+    median_tz = float(np.median(list(tz.values()))) if tz else float("nan")
 
     def verdict(ok: bool, partly: bool = False) -> str:
         return "holds" if ok else ("partly" if partly else "does not hold")
 
+    def drawn(k: str, unit: str, digits: int) -> str:
+        if case not in (fz if k == "Fz_N" else tz if k == "tau_z_Nm" else fy):
+            return f"case {case}: none"
+        return (f"case {case} {a[k]:.{digits}f} -> {b[k]:.{digits}f} {unit} "
+                f"({reduction(a[k], b[k]):+.0%})")
+
     return [
         {"claim": f"6a constant {pct} speed: excessive contact force at first contact (Fig. 14a)",
          "paper": "excessive",
-         "model": f"first-contact Fz {a['Fz_N']:.1f} N = {a['Fz_N'] / fz_allow:.2f}x the "
-                  f"allowable {fz_allow:.1f} N",
-         "verdict": verdict(a["Fz_N"] > fz_allow)},
+         "model": f"first-contact Fz {min(over):.1f}-{max(over):.1f}x the allowable "
+                  f"{fz_allow:.1f} N over {len(over)} cases (case {case}: {a['Fz_N']:.1f} N)",
+         "verdict": verdict(min(over) > 1.0, max(over) > 1.0)},
         {"claim": "6b varying speed reduces it significantly (Fig. 14b)",
          "paper": "significantly reduced",
-         "model": f"first-contact Fz {b['Fz_N']:.1f} N ({cut_z:+.0%} reduction)",
-         "verdict": verdict(cut_z >= 0.25, cut_z > 0.0)},
+         "model": f"first-contact Fz {span(fz)}; {drawn('Fz_N', 'N', 1)}",
+         "verdict": verdict(min(fz.values()) >= 0.25, max(fz.values()) > 0.0)},
         {"claim": "6c moment overshoot at first contact reduced by about 50 % (Fig. 15)",
          "paper": "about 50 %",
-         "model": f"first-contact |τz| {a['tau_z_Nm']:.3f} -> {b['tau_z_Nm']:.3f} N m "
-                  f"({cut_m:+.0%})",
-         "verdict": verdict(0.3 <= cut_m <= 0.7, cut_m > 0.0)},
+         "model": (f"first-contact |τz| {span(tz)}, median {median_tz:+.0%}; "
+                   f"{drawn('tau_z_Nm', 'N m', 3)}") if tz else "no case has a moment",
+         "verdict": verdict(0.3 <= median_tz <= 0.7, median_tz > 0.0)},
         {"claim": "6d the improvement in x and y is less marked than in z (Fig. 16)",
          "paper": "less marked",
-         "model": f"first-contact |Fy| {a['Fy_N']:.1f} -> {b['Fy_N']:.1f} N ({cut_y:+.0%}) "
-                  f"against Fz {cut_z:+.0%}",
-         "verdict": verdict(cut_y < cut_z)},
+         "model": (f"Fy cut less than Fz in {len(less)} of {len(fy)} cases; "
+                   f"{drawn('Fy_N', 'N', 1)} against Fz "
+                   f"{reduction(a['Fz_N'], b['Fz_N']):+.0%}") if fy else "no case has Fy",
+         "verdict": verdict(len(less) == len(fy) > 0, 2 * len(less) >= len(fy) > 0)},
         {"claim": f"7 cycle about 1 s at constant {pct}, about 0.5 s varying (Section 4)",
          "paper": "1 s and 0.5 s (ratio 0.5)",
          "model": f"{slow['cycle_s']:.3f} s and {fast['cycle_s']:.3f} s (ratio {ratio:.2f})",
@@ -246,9 +279,9 @@ def print_tables(cases, slow: Strategy, fast: Strategy, numbers: dict, table: li
         print(f"{s.name:<44} " + " ".join(
             f"{per[c.name]['first_contact_peak']['Fz_N']:6.1f}/{per[c.name]['peak_ratio']:4.2f}"
             for c in cases))
-    print(f"{'claim':<78} {'paper':<26} {'model':<60} verdict")
+    print(f"{'claim':<78} {'paper':<26} {'model':<96} verdict")
     for row in table:
-        print(f"{row['claim']:<78} {row['paper']:<26} {row['model']:<60} {row['verdict']}")
+        print(f"{row['claim']:<78} {row['paper']:<26} {row['model']:<96} {row['verdict']}")
     print(f"wrote summary.yaml, experiment.csv, fig14_contact_force_z.png, fig15_moment_z.png, "
           f"fig16_force_y.png to {out} ({elapsed:.1f} s)")
 
