@@ -75,7 +75,8 @@ def _min(a, b, eps: float | None):
     return ca.fmin(a, b) if eps is None else a - _pos(a - b, eps)
 
 
-def contact_loads(case: Case, law: ContactLaw, smooth: float | None = None) -> ca.Function:
+def contact_loads(case: Case, law: ContactLaw, smooth: float | None = None,
+                  gripper: float = 0.0) -> ca.Function:
     """loads(Δ, Δ̇, [z, ż]) -> [w (3), reaction, max_j p_j, N_j, lateral_j, vertical_j]:
     the chamfer's load on the hand in {H}, the vertical reaction on the insertion axis, the
     deepest penetration, and per contact j the force normal to its face and the lateral and
@@ -83,7 +84,9 @@ def contact_loads(case: Case, law: ContactLaw, smooth: float | None = None) -> c
 
     Robot-independent: Δ is the hand's deflection. `smooth` = ε (m) replaces every max/min
     and the contact switch by a smooth version with that width, for the optimiser (§11 of
-    MODEL.md); None is the exact law the simulations use.
+    MODEL.md); None is the exact law the simulations use. `gripper` = C_g (m/N), a massless
+    lateral spring between hand and peg: in series with a face's contact it lowers that
+    face's stiffness to k_c / (1 + k_c C_g tan² α) (exact for one face without friction).
     """
     delta = ca.SX.sym("delta", 3)
     delta_rate = ca.SX.sym("delta_rate", 3)
@@ -117,11 +120,13 @@ def contact_loads(case: Case, law: ContactLaw, smooth: float | None = None) -> c
         grad = ca.gradient(c, delta)
         p = z_c - c
         p_rate = zdot_c - ca.dot(grad, delta_rate)
+        k = law.stiffness
+        if j is not None and gripper > 0.0:
+            k = k / (1.0 + k * gripper * tan_a**2)
         if smooth is None:
-            lam = ca.if_else(p > 0, ca.fmax(0.0, law.stiffness * p * (1.0 + law.damping * p_rate)),
-                             0.0)
+            lam = ca.if_else(p > 0, ca.fmax(0.0, k * p * (1.0 + law.damping * p_rate)), 0.0)
         else:   # the damping factor stays near 1 (c_c ṗ ≈ 1e-2) and is not clipped
-            lam = law.stiffness * _pos(p, smooth) * (1.0 + law.damping * p_rate)
+            lam = k * _pos(p, smooth) * (1.0 + law.damping * p_rate)
         load = lam * grad
         lateral = lam * tan_a if j is not None else ca.SX(0)
         vertical = lam
@@ -169,7 +174,8 @@ def contact_functions(model: ScaraModel, case: Case, law: ContactLaw,
     x = ca.SX.sym("x", 6)
     u = ca.SX.sym("u", 2)
     J0 = ca.DM(model.J0)
-    out = contact_loads(case, law)(J0 @ x[:3], J0 @ x[3:], u)
+    out = contact_loads(case, law, gripper=model.robot.gripper_compliance)(J0 @ x[:3],
+                                                                          J0 @ x[3:], u)
     base = model.ode_linear if linear else model.ode
     ode = ca.Function(f"contact_ode_{case.name}", [x, u], [base(x, out[:3])], ["x", "u"],
                       ["xdot"])

@@ -24,3 +24,5 @@ configuration:
 z_axis:
   v_max: {value: 0.5, unit: m/s, source: "assumed: the paper gives no z-axis full speed"}
   a_max: {value: 10.0, unit: m/s^2, source: "assumed: the paper gives no z-axis acceleration"}
+gripper:
+  lateral_compliance: {value: 0.0, unit: m/N, source: "assumed: a rigid gripper, as in the paper (the peg's lateral deflection is the hand's)"}

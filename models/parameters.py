@@ -24,6 +24,7 @@ UNITS: dict[str, dict[str, float]] = {
     "damping": {"N m s/rad": 1.0},
     "speed": {"m/s": 1.0, "mm/s": 1e-3},
     "acceleration": {"m/s^2": 1.0},
+    "compliance": {"m/N": 1.0, "mm/N": 1e-3, "um/N": 1e-6},
 }
 
 

@@ -40,6 +40,7 @@ class RobotParameters:
     theta0: tuple[float, float, float]
     v_max: float
     a_max: float
+    gripper_compliance: float = 0.0   # m/N, lateral (x and y of {H}), massless, in series
     sources: tuple[tuple[str, str], ...] = ()
 
     def replace(self, **changes: float) -> RobotParameters:
@@ -58,7 +59,8 @@ class RobotParameters:
 def load_robot(path: str | Path = DEFAULT_ROBOT) -> RobotParameters:
     """Read and check a robot file; every problem is a one-line InputError."""
     data = read_yaml(path, "robot")
-    check_keys(data, {"name", "links", "joints", "configuration", "z_axis"}, set(), "robot")
+    check_keys(data, {"name", "links", "joints", "configuration", "z_axis"}, {"gripper"},
+               "robot")
     for section in ("links", "joints", "configuration", "z_axis"):
         if not isinstance(data[section], dict):
             raise InputError(f"robot.{section}: expected a mapping, got {data[section]!r}")
@@ -75,6 +77,13 @@ def load_robot(path: str | Path = DEFAULT_ROBOT) -> RobotParameters:
          if "c" in joints else np.zeros(3))
     theta0 = quantity(data["configuration"]["theta0"], "angle", "robot.configuration.theta0", 3)
     zaxis = data["z_axis"]
+    gripper = data.get("gripper", {})
+    if not isinstance(gripper, dict):
+        raise InputError(f"robot.gripper: expected a mapping, got {gripper!r}")
+    check_keys(gripper, set(), {"lateral_compliance"}, "robot.gripper")
+    compliance = (quantity(gripper["lateral_compliance"], "compliance",
+                           "robot.gripper.lateral_compliance")
+                  if "lateral_compliance" in gripper else 0.0)
     sources = [(f"links.{n}", data["links"][n]["source"]) for n in _LINKS]
     sources += [("joints.k", joints["k"]["source"]),
                 ("configuration.theta0", data["configuration"]["theta0"]["source"]),
@@ -86,6 +95,7 @@ def load_robot(path: str | Path = DEFAULT_ROBOT) -> RobotParameters:
         theta0=tuple(float(v) for v in theta0),
         v_max=quantity(zaxis["v_max"], "speed", "robot.z_axis.v_max"),
         a_max=quantity(zaxis["a_max"], "acceleration", "robot.z_axis.a_max"),
+        gripper_compliance=float(compliance),
         sources=tuple(sources),
     )
     check_robot(robot)
@@ -109,6 +119,9 @@ def check_robot(robot: RobotParameters) -> None:
             raise InputError(f"robot.joints.c[{i}]: must not be negative, got {ci:g} N m s/rad")
     positive(robot.v_max, "robot.z_axis.v_max", unit="m/s")
     positive(robot.a_max, "robot.z_axis.a_max", unit="m/s^2")
+    if not robot.gripper_compliance >= 0.0:
+        raise InputError(f"robot.gripper.lateral_compliance: must not be negative, got "
+                         f"{robot.gripper_compliance:g} m/N")
 
     # M depends on θ2 only; check its smallest eigenvalue all round the joint.
     from models.scara import mass_matrix_numeric  # local: scara imports this module

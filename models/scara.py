@@ -133,6 +133,15 @@ class ScaraModel:
         energy = SYMBOLIC["kinetic_energy"](theta, dq, self.P) + 0.5 * ca.dot(q, self.K @ q)
         self.energy = ca.Function("energy", [x], [energy], ["x"], ["E"])
 
+    def peg_deflection(self, delta: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """The peg's deflection: the hand's Δ (…, 3) plus the gripper's lateral give under
+        the load w (…, 3), C_g [Fx, Fy, 0] (a massless spring in series; 0 for a rigid
+        gripper)."""
+        C = self.robot.gripper_compliance
+        if C == 0.0:
+            return delta
+        return delta + C * np.asarray(w, float) * np.array([1.0, 1.0, 0.0])
+
     def static_deflection(self, w: np.ndarray) -> np.ndarray:
         """Δ at rest under a constant load, linearised: J0 K⁻¹ J0ᵀ w."""
         return self.J0 @ np.linalg.solve(self.K, self.J0.T @ np.asarray(w, float))

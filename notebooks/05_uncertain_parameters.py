@@ -11,10 +11,9 @@
 # # 05 — Uncertain robot parameters
 #
 # The paper does not give I2 (ERRATA 1: 0.06 kg m² is our estimate) and joint stiffnesses are
-# rarely known better than ±30 %. How much does the crossing time depend on them?
-#
-# Not covered yet: an extra lateral compliance at the gripper (issue 6 asks for it); the
-# robot model has no gripper joint, and adding one is a model change left for later.
+# rarely known better than ±30 %; a gripper adds a lateral give of its own (the robot file's
+# `gripper.lateral_compliance`, a massless spring between hand and peg, 0 by default). How
+# much does the crossing time depend on them?
 
 # %%
 import matplotlib.pyplot as plt
@@ -31,9 +30,11 @@ factors = [0.7, 1.3] if QUICK else [0.7, 0.85, 1.0, 1.15, 1.3]
 by_inertia = run_sweep(grid({"robot.I2": inertias}), progress=False)
 points = [{f"robot.k{j + 1}": robot.k[j] * f} for j in range(3) for f in factors]
 by_k = run_sweep(points, progress=False)
+gives = [0.0, 8e-7] if QUICK else [0.0, 2e-7, 4e-7, 8e-7, 1.2e-6]   # m/N
+by_gripper = run_sweep(grid({"robot.gripper_compliance": gives}), progress=False)
 
 # %%
-fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+fig, (ax1, ax2, ax3) = plt.subplots(1, 3, figsize=(13, 4))
 ok = [r for r in by_inertia if r["status"] == "ok"]
 ax1.plot([r["robot.I2"] for r in ok], [r["T_opt_s"] * 1e3 for r in ok], "o-")
 ax1.set_xlabel("I2 [kg m²] (0.06: the estimate)")
@@ -44,7 +45,11 @@ for j in range(3):
              [r["T_opt_s"] * 1e3 for r in mine], "o-", label=f"k{j + 1}")
 ax2.set_xlabel("joint stiffness / nominal")
 ax2.legend()
-for ax in (ax1, ax2):
+ok = [r for r in by_gripper if r["status"] == "ok"]
+ax3.plot([r["robot.gripper_compliance"] * 25e6 for r in ok], [r["T_opt_s"] * 1e3 for r in ok],
+         "o-")
+ax3.set_xlabel("gripper give at 25 N [µm]")
+for ax in (ax1, ax2, ax3):
     ax.grid(alpha=0.3)
 fig.tight_layout()
 fig.savefig(out / "uncertain_parameters.png", dpi=110)
@@ -69,3 +74,8 @@ print(f"Over I2 = {ok[0]['robot.I2']:g}–{ok[-1]['robot.I2']:g} kg m² the cros
       + ", ".join(f"k{j} ({spread[j]:.1%})" for j in sorted(spread, key=spread.get,
                                                                reverse=True)[1:])
       + ": a plan should be made with the slowest value within the uncertainty.")
+grip = [r for r in by_gripper if r["status"] == "ok"]
+print(f"A gripper that gives {grip[-1]['robot.gripper_compliance'] * 25e6:.0f} µm at 25 N "
+      f"shortens the crossing from {grip[0]['T_opt_s'] * 1e3:.3f} to "
+      f"{grip[-1]['T_opt_s'] * 1e3:.3f} ms ({1 - grip[-1]['T_opt_s'] / grip[0]['T_opt_s']:.0%}): "
+      "the peg leads the hand by the give, so less of the misalignment is left to the arm.")

@@ -80,7 +80,7 @@ def robot_plants(model: ScaraModel, cases: list[Case], law: ContactLaw,
     residual_scale = np.r_[S[3:], model.K.diagonal() * S[:3]]
     implicit = model.implicit_linear if linear else model.implicit
     return [CyclePlant(name=c.name, implicit=implicit, output=output,
-                       loads=contact_loads(c, law, smooth),
+                       loads=contact_loads(c, law, smooth, model.robot.gripper_compliance),
                        allowable=np.where(c.acting, c.allowable, np.inf), x_scale=S,
                        residual_scale=residual_scale) for c in cases]
 

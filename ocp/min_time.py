@@ -38,12 +38,18 @@ def collocated_cases(model: ScaraModel, cases: list[Case], linear: bool = False
     x_scale = state_scale(model)
     # residual scales: joint rates for the kinematic rows, spring torques for the dynamic ones
     residual_scale = np.r_[x_scale[3:], np.diag(model.K) * x_scale[:3]]
+    C = model.robot.gripper_compliance
+    w = ca.SX.sym("w", 3)
     out = []
     for c in cases:
         lo, hi = c.load_bounds
-        branches = ca.Function(f"branches_{c.name}", [x], [c.branches(delta)])
+        if C == 0.0:
+            branches = ca.Function(f"branches_{c.name}", [x], [c.branches(delta)])
+        else:   # the peg: the hand's deflection plus the gripper's give C_g [Fx, Fy, 0]
+            peg = delta + C * ca.vertcat(w[0], w[1], 0.0)
+            branches = ca.Function(f"branches_{c.name}", [x, w], [c.branches(peg)])
         out.append(CollocatedCase(c.name, implicit, np.zeros(6), x_scale, residual_scale,
-                                  lo, hi, branches, c.depth))
+                                  lo, hi, branches, c.depth, branches_take_load=C != 0.0))
     return out
 
 

@@ -27,7 +27,10 @@ from ocp.cases import Case
 
 @dataclass
 class CaseResponse:
-    """One case's deflection history under its loads and its allowable insertion g_i(t)."""
+    """One case's deflection history under its loads and its allowable insertion g_i(t).
+
+    `delta` is the peg's deflection, [Δ, Δ̇]: the hand's, plus the gripper's give under the
+    load acting at each sample (none for a rigid gripper)."""
 
     case: Case
     model: ScaraModel
@@ -38,7 +41,14 @@ class CaseResponse:
     def __post_init__(self) -> None:
         r = self.response
         self.delta = np.array(self.model.deflection.map(len(r.t))(r.x.T)).T
+        self.delta[:, :3] = self.model.peg_deflection(self.delta[:, :3], self._load(r.t))
         self.g = self.case.allowable_insertion(self.delta[:, :3])
+
+    def _load(self, t: np.ndarray | float) -> np.ndarray:
+        """The load acting at t (right-continuous; the last piece held)."""
+        r = self.response
+        k = np.clip(np.searchsorted(r.t, t, side="right") - 1, 0, len(r.w) - 1)
+        return r.w[k]
 
     @property
     def t(self) -> np.ndarray:
@@ -49,6 +59,7 @@ class CaseResponse:
         if j < len(self.t) and abs(self.t[j] - t) < 1e-15:
             return float(self.g[j])
         delta = np.array(self.model.deflection(self.response.state_at(t))).ravel()[:3]
+        delta = self.model.peg_deflection(delta, self._load(t))
         return float(self.case.allowable_insertion(delta)[0])
 
     def first_reach(self, level: float, t_from: float = 0.0) -> float | None:
@@ -66,6 +77,8 @@ class CaseResponse:
         if self.g_at(t_until) < level:
             return t_until
         below = np.flatnonzero((self.t < t_until) & (self.g < level))
+        if below.size == 0:   # g ≥ level from t = 0 on (a compliant gripper's instant give)
+            return float(self.t[0])
         j = below[-1]
         return bisect_switch(lambda s: self.g_at(s) >= level, self.t[j], min(self.t[j + 1], t_until))
 

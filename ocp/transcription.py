@@ -62,8 +62,9 @@ class CollocatedCase:
     residual_scale: np.ndarray
     w_lower: np.ndarray
     w_upper: np.ndarray
-    branches: ca.Function     # x -> allowable-insertion pieces, m
+    branches: ca.Function     # x -> allowable-insertion pieces, m; or (x, w) -> them if
     depth: float              # h, m
+    branches_take_load: bool = False   # the pieces depend on the load too (gripper give)
 
 
 @dataclass
@@ -195,7 +196,15 @@ class MinTimeTranscription:
             opti.subject_to(opti.bounded(lo, ca.vec(Ws.T), hi))
 
             x = ca.repmat(ca.DM(c.x_scale), 1, N + 1) * Xs
-            b = c.branches.map(N + 1)(x) / H          # (n_branches, N+1), scaled by H
+            if c.branches_take_load:
+                # at a node the load jumps: the pieces must hold under the load on either side
+                w_phys = ca.DM(select) @ Ws                       # (n_w, N)
+                before = ca.horzcat(w_phys[:, 0], w_phys)
+                after = ca.horzcat(w_phys, w_phys[:, N - 1])
+                mapped = c.branches.map(N + 1)
+                b = ca.vertcat(mapped(x, before), mapped(x, after)) / H
+            else:
+                b = c.branches.map(N + 1)(x) / H      # (n_branches, N+1), scaled by H
             before, at = opti.parameter(1, N + 1), opti.parameter(1, N + 1)
             zrow = ca.repmat(Z.T, b.shape[0], 1)
             hs = c.depth / H

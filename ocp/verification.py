@@ -97,7 +97,8 @@ def verify(model: ScaraModel, cases: list[Case], profile: SampledProfile, refine
         cache[key] = (profile.loads, simulate_dop853(model, profile.loads, fine))
     states = cache[key][1]
     for i, case in enumerate(cases):
-        g[i] = case.allowable_insertion(states[i, :, :3] @ model.J0.T)
+        delta = model.peg_deflection(states[i, :, :3] @ model.J0.T, profile.loads[i].at(fine))
+        g[i] = case.allowable_insertion(delta)
     viol, tau = crossing_check(fine, z, g, np.array([c.depth for c in cases]))
     loads_viol = np.array([load_violation(c, ld) for c, ld in zip(cases, profile.loads)])
     return Verification(profile.name, viol, tau, loads_viol, len(fine))

@@ -100,3 +100,20 @@ def test_a_profile_arriving_from_above_the_chamfer(model, case_a_plan):
     shifted = np.interp(at.t, above.t - lead / v, above.reaction)
     inside = at.t <= above.t[-1] - lead / v
     np.testing.assert_allclose(shifted[inside], at.reaction[inside], atol=1e-6 * at.reaction.max())
+
+
+def test_gripper_give_in_series_with_the_face():
+    """A massless gripper spring C between hand (held still) and peg: the face force solves
+    F = k_c tan α (z − tan α C F) (the peg gives by C F toward alignment), found here by root
+    finding, and must be what the contact law returns."""
+    from scipy.optimize import brentq
+
+    from models.contact import contact_loads
+    task = load_task(chamfer_deg=30.0)
+    case = build_cases(task)[0]
+    law = ContactLaw(stiffness=1e7, damping=0.0, friction=0.0)
+    C, z = 8e-7, 3e-6
+    t = case.tan_alpha
+    F = brentq(lambda f: f - law.stiffness * t * (z - t * C * f), 0.0, 1e3, xtol=1e-14)
+    out = np.array(contact_loads(case, law, gripper=C)(np.zeros(3), np.zeros(3), [z, 0.0]))
+    assert out[0, 0] == pytest.approx(F, rel=1e-12)

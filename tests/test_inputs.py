@@ -105,6 +105,8 @@ BAD_ROBOTS = {
     "theta2 = 0 deg": (_stretched, ["robot.configuration.theta0[1]", "0 deg", "singular"]),
     "theta2 = 180 deg": (_folded, ["robot.configuration.theta0[1]", "180", "singular"]),
     "unknown unit": (_bad_unit, ["robot.links.a1.unit", "furlong"]),
+    "negative gripper": (lambda d: d["gripper"]["lateral_compliance"].update(value=-1e-6),
+                         ["robot.gripper.lateral_compliance", "negative", "-1e-06"]),
 }
 
 
@@ -244,3 +246,11 @@ def test_infeasible_message_gives_true_reason(tmp_path, capsys, model):
     assert never_together >= 1
     false = [(a, b) for a, b in claims if not float(a) > float(b)]
     assert not false, f"the message states false reasons: {false}"
+
+
+def test_gripper_compliance_units(tmp_path, robot_data):
+    d = copy.deepcopy(robot_data)
+    d["gripper"]["lateral_compliance"].update(value=0.8, unit="um/N")
+    assert load_robot(write_yaml(tmp_path / "r.yaml", d)).gripper_compliance == pytest.approx(8e-7)
+    del d["gripper"]                       # optional: a rigid gripper
+    assert load_robot(write_yaml(tmp_path / "r2.yaml", d)).gripper_compliance == 0.0

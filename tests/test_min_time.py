@@ -325,3 +325,38 @@ def test_an_optimum_that_cannot_be_sampled_admissibly_falls_back_to_the_baseline
     assert r.fallback and "could not be sampled" in r.status
     assert r.crossing == b.reference.crossing
     assert np.array_equal(r.profile.z, b.reference.z)
+
+
+# --------------------------------------------------------------------------------------------
+# A compliant gripper: the peg's deflection is the hand's plus C_g [Fx, Fy, 0]
+# --------------------------------------------------------------------------------------------
+
+
+def test_gripper_give_shortens_the_crossing_by_the_static_offset(robot):
+    """Case a under its full step Fx: with a gripper of compliance C the peg leads the hand
+    by C Fx, so it crosses when the rigid gripper's hand deflection reaches d − C Fx;
+    that time is found here on the rigid-gripper step response itself."""
+    C = 20e-6 / 25.0                                    # 20 µm of give at the allowable 25 N
+    case = build_cases(load_task())[0]
+    stiff = ScaraModel(robot)
+    soft = ScaraModel(robot.replace(gripper_compliance=C))
+    rigid = plan_baseline(stiff, [case])
+    # g_a = tan α Δx for case a (D = dx): the level d − C Fx of Δx is tan α (d − C Fx) of g
+    target = case.tan_alpha * (case.misalignment[0] - C * case.allowable[0])
+    expected = rigid.responses[0].first_reach(target)
+    b = plan_baseline(soft, [case])
+    assert b.step_crossing[0] == pytest.approx(expected, abs=1e-9)
+    assert b.step_crossing[0] < rigid.step_crossing[0] - 1e-4
+
+
+def test_optimum_with_a_compliant_gripper_is_verified(robot):
+    """The transcription's load-dependent branches (the gripper's give jumps with the load at
+    a node) on the default task: never worse than the baseline, and verified."""
+    model = ScaraModel(robot.replace(gripper_compliance=4e-7))
+    cases = build_cases(load_task())
+    b = plan_baseline(model, cases)
+    r = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=60).plan(b)
+    assert r.solution.success, r.status
+    assert r.crossing <= b.reference.crossing * (1 + 1e-6)
+    check = verify(model, cases, r.profile)
+    assert check.max_violation < 1e-9 and check.max_load_violation == 0.0
