@@ -1,6 +1,6 @@
 """The experiment of Section 4, in simulation with the compliant contact (Figs. 14–16).
 
-    python -m studies.experiment [--case f] [--slow 0.05] [--task FILE] [--robot FILE] [--out DIR]
+    python -m studies.experiment [--case h] [--slow 0.05] [--task FILE] [--robot FILE] [--out DIR]
 
 Compares (i) the conventional insertion, one speed (5 % of the z axis's full speed) for the
 approach and the chamfer crossing, with (ii) the paper's varying-speed insertion: full speed
@@ -43,9 +43,9 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     common_arguments(parser, "results/experiment")
     task_arguments(parser)
-    parser.add_argument("--case", default="f",
-                        help="the case drawn in Figs. 14-16 (default f: dx > dy and dθz, the "
-                             "paper's most general misalignment)")
+    parser.add_argument("--case", default="h",
+                        help="the case drawn in Figs. 14-16 (default h: dx = dy and dθz, the one "
+                             "that presses in x, y and θz under both strategies)")
     parser.add_argument("--slow", type=float, default=0.05,
                         help="the conventional insertion's speed as a fraction of full speed "
                              "(default 0.05, the paper's 5 %%)")
