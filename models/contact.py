@@ -38,6 +38,7 @@ from models.scara import ScaraModel
 from models.simulation import LoadHistory, Simulator, state_scale
 from ocp.cases import Case
 from ocp.compatibility import lift_up
+from ocp.task import Task
 
 V_SLIP = 1e-4   # m/s: the sliding speed over which the friction force changes sign
 CONTACT_RELTOL = 1e-9  # peak loads agree with 1e-12 to 2e-8 relative (default task), 1.4x faster
@@ -60,7 +61,7 @@ class ContactLaw:
             raise InputError(f"task.loads.mu: must not be negative, got {self.friction:g}")
 
 
-def contact_law(task, stiffness: float | None = None) -> ContactLaw:
+def contact_law(task: Task, stiffness: float | None = None) -> ContactLaw:
     """The task's contact law (stiffness overridable, for sensitivity studies)."""
     return ContactLaw(stiffness=task.contact_stiffness if stiffness is None else stiffness,
                       damping=task.contact_damping, friction=task.mu)
@@ -212,9 +213,7 @@ class ContactResponse:
         """The samples up to the crossing (all, if the case has not crossed): once the peg is
         in the hole with the chamfer released, what follows is contact with the hole's wall,
         which this model does not describe."""
-        end = min(self.crossing, self.assessed_until) if np.isfinite(self.crossing) else (
-            self.assessed_until)
-        return self.t <= end
+        return self.t <= np.fmin(self.crossing, self.assessed_until)   # fmin skips a nan
 
     @property
     def load_ratio(self) -> np.ndarray:

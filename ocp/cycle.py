@@ -33,7 +33,7 @@ from models.contact import ContactLaw, contact_loads
 from models.scara import ScaraModel
 from models.simulation import state_scale
 from ocp.cases import Case
-from ocp.transcription import IPOPT_OPTIONS, collocation_matrix, radau_points
+from ocp.transcription import IPOPT_OPTIONS, collocation_matrix, radau_points, solve_opti
 
 SMOOTH = 2e-9   # m: width of the smoothed contact switch: k_c ε / 2 = 0.01 N at 1e7 N/m
 MARGIN = 5e-3   # the loads the optimiser plans with stay this fraction below the allowable
@@ -236,15 +236,7 @@ class CycleOCP:
         for p, Xs, Xi, x, xi in zip(self.plants, self.X, self.Xi, guess.x, guess.x_inner):
             opti.set_initial(Xs, (x / p.x_scale).T)
             opti.set_initial(Xi, (xi.reshape(-1, xi.shape[-1]) / p.x_scale).T)
-        start = time.perf_counter()
-        try:
-            sol = opti.solve()
-            success = True
-        except RuntimeError:
-            sol = opti.debug
-            success = False
-        solve_s = time.perf_counter() - start
-        stats = opti.stats()
+        sol, success, solve_s, stats = solve_opti(opti)
         value = sol.value
         h = float(value(self.Hs[0])) * self.T_ref / N
         v_c = float(value(self.Vc)) * v_s

@@ -91,6 +91,17 @@ def radau_points(degree: int) -> np.ndarray:
     return np.array(ca.collocation_points(degree, "radau"))
 
 
+def solve_opti(opti: ca.Opti) -> tuple[ca.OptiSol | ca.OptiAdvanced, bool, float, dict]:
+    """Run IPOPT on an Opti problem: (solution, or the last iterate if IPOPT failed;
+    whether it returned; wall time; IPOPT's statistics)."""
+    start = time.perf_counter()
+    try:
+        sol, success = opti.solve(), True
+    except RuntimeError:
+        sol, success = opti.debug, False
+    return sol, success, time.perf_counter() - start, opti.stats()
+
+
 def collocation_matrix(degree: int) -> tuple[np.ndarray, np.ndarray]:
     """τ = [0, Radau points] and D[r, j], the derivative at τ_j of the Lagrange polynomial
     that is 1 at τ_r."""
@@ -268,15 +279,7 @@ class MinTimeTranscription:
             opti.set_initial(Xs, (x / c.x_scale).T)
             opti.set_initial(Xi, (xi / c.x_scale).reshape(N * (d - 1), -1).T)
             opti.set_initial(Ws, np.linalg.pinv(sel) @ w.T)
-        start = time.perf_counter()
-        try:
-            sol = opti.solve()
-            success = True
-        except RuntimeError:
-            sol = opti.debug
-            success = False
-        elapsed = time.perf_counter() - start
-        stats = opti.stats()
+        sol, success, elapsed, stats = solve_opti(opti)
         value = sol.value
 
         def states(c: CollocatedCase, Xs: ca.MX, Xi: ca.MX) -> tuple[np.ndarray, np.ndarray]:

@@ -80,13 +80,14 @@ def solve(model: ScaraModel, task: Task, cases: list[Case], N: int, linear: bool
     law = contact_law(task)
     say(f"contact validation: every profile through the compliant contact "
         f"(k_c = {law.stiffness:.3g} N/m)")
-    contact: dict[str, ContactValidation] = {}
     limits = LoadLimits.of(task)
+    simulated: dict[bytes, ContactValidation] = {}   # profiles with the same samples run once
+    contact: dict[str, ContactValidation] = {}
     for p in profiles:
-        same = next((v for q, v in zip(profiles, contact.values())
-                     if np.array_equal(q.t, p.t) and np.array_equal(q.z, p.z)), None)
-        contact[p.name] = (ContactValidation(p.name, law, same.responses, limits) if same else
-                           validate_in_contact(model, cases, law, p, limits=limits))
+        key = p.t.tobytes() + p.z.tobytes()
+        if key not in simulated:
+            simulated[key] = validate_in_contact(model, cases, law, p, limits=limits)
+        contact[p.name] = ContactValidation(p.name, law, simulated[key].responses, limits)
     return baseline, result, checks, contact
 
 
