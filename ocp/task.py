@@ -90,9 +90,11 @@ def load_task(path: str | Path | None = None, **overrides: Any) -> Task:
     for key, value in overrides.items():
         if value is None:
             continue
-        section, _, field = key.rpartition(".")
-        target = raw[section] if section else raw
-        if field not in target:
+        *path, field = key.split(".")
+        target = raw
+        for part in path:
+            target = target.get(part) if isinstance(target, dict) else None
+        if not isinstance(target, dict) or field not in target:
             raise InputError(f"task.{key}: unknown field")
         target[field] = value
     return parse_task(raw)

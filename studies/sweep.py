@@ -133,6 +133,27 @@ def point_inputs(point: dict, task_path: Path | None, robot_path: Path | None):
     return task, robot
 
 
+def check_names(names: list[str], task_path: Path | None, robot_path: Path | None) -> None:
+    """Every parameter names a task field, a robot field or a hole coordinate (InputError
+    otherwise); the values are judged point by point."""
+    raw = load_task(task_path).raw
+    robot = load_robot(robot_path or DEFAULT_ROBOT).as_dict()
+    for name in names:
+        if name.startswith("hole."):
+            known = name[len("hole."):] in {"x_m", "y_m", "phi_deg", "elbow"}
+        elif name.startswith("robot."):
+            field = name[len("robot."):]
+            known = field in ROBOT_VECTORS or (field in robot and field != "name")
+        else:
+            target = raw
+            for part in ALIASES.get(name, name).split("."):
+                target = target.get(part) if isinstance(target, dict) else None
+            known = target is not None and not isinstance(target, dict)
+        if not known:
+            raise InputError(f"--param {name}: unknown parameter (a task field, robot.<field> "
+                             "or hole.x_m/y_m/phi_deg/elbow)")
+
+
 def evaluate(point: dict, task_path: Path | None = None, robot_path: Path | None = None,
              N: int = 100, contact: bool = False) -> dict:
     """One point: the main command's numbers, or its status and message if it fails."""
@@ -253,16 +274,7 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = arguments(argv)
     points = grid(args.params)
-    # every name must be known before hours of work: check the first point's inputs
-    first = {k: v[0] for k, v in args.params.items()}
-    for name in first:
-        if not name.startswith("robot."):
-            field = ALIASES.get(name, name)
-            try:
-                load_task(args.task, **{field: first[name]})
-            except InputError as exc:
-                if "unknown field" in str(exc):
-                    raise
+    check_names(list(args.params), args.task, args.robot)   # before hours of work
     start = time.perf_counter()
     rows = run_sweep(points, args.task, args.robot, args.N, args.contact, args.workers,
                      progress=not args.quiet)

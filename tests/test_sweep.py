@@ -68,6 +68,15 @@ def test_sweep_cli(tmp_path):
     assert bad.returncode == 2 and "colour" in bad.stderr and not (tmp_path / "bad").exists()
 
 
+def test_parameter_names_are_checked_before_the_sweep():
+    from studies.sweep import check_names
+    check_names(["chamfer_deg", "mu", "loads.normal_max_N", "robot.I2", "robot.k2",
+                 "hole.x_m", "hole.elbow"], None, None)
+    for bad in ("colour", "hole.z_m", "robot.wheel", "loads", "nosuch.section.field"):
+        with pytest.raises(InputError, match=f"--param {bad}"):
+            check_names([bad], None, None)
+
+
 @pytest.mark.parametrize("elbow", [1, -1])
 def test_inverse_kinematics_puts_the_hand_at_the_hole(robot, elbow):
     """Forward kinematics of the returned angles (the spec's formula, in the conftest's
