@@ -19,6 +19,7 @@ from models.scara import ScaraModel
 from models.simulation import LoadHistory, state_scale
 from ocp.baseline import Baseline, SampledProfile, largest_profile, limit, limits_margin
 from ocp.cases import Case
+from ocp.compatibility import PARAMETERS, branch_function
 from ocp.profiles import insertion_below, respond
 from ocp.transcription import CollocatedCase, Guess, MinTimeTranscription, Solution
 
@@ -40,16 +41,20 @@ def collocated_cases(model: ScaraModel, cases: list[Case], linear: bool = False
     residual_scale = np.r_[x_scale[3:], np.diag(model.K) * x_scale[:3]]
     C = model.robot.gripper_compliance
     w = ca.SX.sym("w", 3)
+    p = ca.SX.sym("p", len(PARAMETERS))
     out = []
     for c in cases:
         lo, hi = c.load_bounds
+        pieces = branch_function(c.structure)
+        name = f"{pieces.name()}_{''.join('p' if s > 0 else 'm' for s in c.signs)}"
         if C == 0.0:
-            branches = ca.Function(f"branches_{c.name}", [x], [c.branches(delta)])
+            branches = ca.Function(name, [x, p], [pieces(delta, p)])
         else:   # the peg: the hand's deflection plus the gripper's give C_g [Fx, Fy, 0]
             peg = delta + C * ca.vertcat(w[0], w[1], 0.0)
-            branches = ca.Function(f"branches_{c.name}", [x, w], [c.branches(peg)])
+            branches = ca.Function(name, [x, w, p], [pieces(peg, p)])
         out.append(CollocatedCase(c.name, implicit, np.zeros(6), x_scale, residual_scale,
-                                  lo, hi, branches, c.depth, branches_take_load=C != 0.0))
+                                  lo, hi, branches, c.depth, branches_take_load=C != 0.0,
+                                  parameters=c.parameters))
     return out
 
 
@@ -72,7 +77,7 @@ class MinTimePlanner:
 
     def __init__(self, model: ScaraModel, cases: list[Case], H: float, T_ref: float,
                  N: int = 100, degree: int = 2, linear: bool = False,
-                 options: dict | None = None):
+                 options: dict | None = None, warm_start: bool = False):
         start = time.perf_counter()
         self.model, self.cases, self.N, self.linear = model, cases, N, linear
         self.collocated = collocated_cases(model, cases, linear)
@@ -82,9 +87,29 @@ class MinTimePlanner:
         partner = None if linear else MinTimeTranscription(
             collocated_cases(model, cases, linear=True), H, T_ref, N, degree, options)
         self.nlp = MinTimeTranscription(self.collocated, H, T_ref, N, degree, options,
-                                        hessian_from=partner)
-        self.H = H
+                                        hessian_from=partner, warm_start=warm_start)
+        self.H, self.degree = H, degree
         self.build_s = time.perf_counter() - start
+
+    @staticmethod
+    def key(model: ScaraModel, cases: list[Case], N: int = 100, degree: int = 2,
+            linear: bool = False) -> tuple:
+        """Planners of equal key share one NLP: same robot, same case structures (faces,
+        rotation, signs), same grid. The task's numbers (chamfer, friction, loads,
+        misalignment sizes) are its parameters."""
+        robot = tuple(sorted((k, repr(v)) for k, v in model.robot.as_dict().items()))
+        shapes = tuple((c.structure, tuple(c.signs), tuple(c.acting)) for c in cases)
+        return robot, shapes, N, degree, linear
+
+    def retarget(self, model: ScaraModel, cases: list[Case], H: float, T_ref: float) -> None:
+        """Point the built NLP at another task of the same key (ValueError otherwise):
+        only its parameter values change, nothing is rebuilt."""
+        if self.key(model, cases, self.N, self.degree, self.linear) != self.key(
+                self.model, self.cases, self.N, self.degree, self.linear):
+            raise ValueError("retarget: another robot or case structure needs its own planner")
+        collocated = collocated_cases(model, cases, self.linear)
+        self.nlp.set_problem(collocated, H, T_ref)
+        self.model, self.cases, self.collocated, self.H = model, cases, collocated, H
 
     def guess(self, baseline: Baseline, v_max: float, a_max: float) -> tuple[Guess, list[int]]:
         """The baseline on the NLP grid: step loads, their responses, the largest insertion
@@ -123,15 +148,16 @@ class MinTimePlanner:
                 out.append(LoadHistory(tk, w))
         return out
 
-    def plan(self, baseline: Baseline, dt_export: float = 1e-5, refine: int = 10
-             ) -> MinTimeResult:
+    def plan(self, baseline: Baseline, dt_export: float = 1e-5, refine: int = 10,
+             multipliers: np.ndarray | None = None) -> MinTimeResult:
         """Solve from the baseline (under its z-axis limits) and hand out the largest
         admissible profile for the optimal loads; fall back to the baseline if IPOPT fails
-        or that profile is not faster."""
+        or that profile is not faster. `multipliers`: a neighbour's (`solution.multipliers`),
+        for a planner built with `warm_start`; the primal start is always the baseline."""
         start = time.perf_counter()
         v_max, a_max = baseline.limits
         guess, nodes = self.guess(baseline, v_max, a_max)
-        sol = self.nlp.solve(guess, nodes, v_max, a_max)
+        sol = self.nlp.solve(guess, nodes, v_max, a_max, multipliers)
         T_base = baseline.reference.crossing
         fallback, certified, status = False, False, sol.status
         profile, crossing = baseline.reference, T_base

@@ -26,7 +26,7 @@ by their bound, z by H, time by a reference time.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -52,6 +52,15 @@ IPOPT_OPTIONS = {
     "expand": False,
 }
 
+# With multipliers from a neighbouring solve: IPOPT takes them, and pushes the start into
+# the interior no further than a cold start does (a smaller push is the ill-conditioning
+# above).
+WARM_START_OPTIONS = {
+    "ipopt.warm_start_init_point": "yes",
+    "ipopt.warm_start_bound_push": 1e-5,
+    "ipopt.warm_start_mult_bound_push": 1e-5,
+}
+
 
 @dataclass
 class CollocatedCase:
@@ -62,9 +71,26 @@ class CollocatedCase:
     residual_scale: np.ndarray
     w_lower: np.ndarray
     w_upper: np.ndarray
-    branches: ca.Function     # x -> allowable-insertion pieces, m; or (x, w) -> them if
-    depth: float              # h, m
+    branches: ca.Function     # x -> allowable-insertion pieces, m; (x, w) if
+    depth: float              # h, m                     branches_take_load; p last if any
     branches_take_load: bool = False   # the pieces depend on the load too (gripper give)
+    parameters: np.ndarray = field(default_factory=lambda: np.zeros(0))  # p of `branches`
+
+    @property
+    def free_loads(self) -> np.ndarray:
+        """The load components that are decision variables (the others are fixed at 0)."""
+        return np.flatnonzero(self.w_upper > self.w_lower)
+
+    @property
+    def load_scale(self) -> np.ndarray:
+        free = self.free_loads
+        return np.maximum(np.abs(self.w_lower), np.abs(self.w_upper))[free]
+
+    def structure(self) -> tuple:
+        """What the built NLP depends on; everything else (loads, depth, p) is a parameter."""
+        return (self.implicit.name(), tuple(self.x_scale), tuple(self.residual_scale),
+                tuple(self.free_loads), self.branches.name(), self.branches_take_load,
+                self.parameters.size)
 
 
 @dataclass
@@ -84,6 +110,7 @@ class Solution(Guess):
     status: str = ""
     iterations: int = 0
     solve_s: float = 0.0
+    multipliers: np.ndarray | None = None   # λ_g at the solution: a neighbour's warm start
 
 
 def radau_points(degree: int) -> np.ndarray:
@@ -145,11 +172,15 @@ class MinTimeTranscription:
 
     def __init__(self, cases: list[CollocatedCase], H: float, T_ref: float, N: int = 100,
                  degree: int = 2, options: dict | None = None,
-                 hessian_from: MinTimeTranscription | None = None):
+                 hessian_from: MinTimeTranscription | None = None, warm_start: bool = False):
         """`hessian_from`: a transcription of the same structure (same cases, N, degree) whose
         Hessian of the Lagrangian IPOPT uses instead of this one's — e.g. that of a
         linearised model: cheap to evaluate, and the solution is still this problem's KKT
-        point, since residuals and Jacobians stay exact."""
+        point, since residuals and Jacobians stay exact.
+
+        H, T_ref, each case's load bounds, depth and branch parameters are NLP parameters:
+        `solve` takes new ones for cases of the same `structure()` without a rebuild.
+        `warm_start`: `solve` takes multipliers (a neighbour's) with the guess."""
         self.cases, self.H, self.N, self.T_ref, self.degree = cases, H, N, T_ref, degree
         self.tau = radau_points(degree)
         opti = ca.Opti()
@@ -158,11 +189,12 @@ class MinTimeTranscription:
         # variables of the shared insertion, scaled: z by H, time by T_ref
         # the interval length as one variable per interval, chained equal: a single T would
         # be a dense column of the constraint Jacobian and a dense row of the Hessian
+        self.H_par, self.T_ref_par = opti.parameter(), opti.parameter()
         Hs = opti.variable(1, N)
         Ts = Hs[0]            # T / T_ref
-        h = Hs * (T_ref / N)
-        z_s, v_s, u_s = H, H / T_ref, H / T_ref**2
-        self.scales = (z_s, v_s, u_s)
+        h = Hs * (self.T_ref_par / N)
+        z_s, v_s = self.H_par, self.H_par / self.T_ref_par
+        u_s = v_s / self.T_ref_par
         Z, V, U = opti.variable(N + 1), opti.variable(N + 1), opti.variable(N)
         z, v, u = Z * z_s, V * v_s, U * u_s
 
@@ -176,14 +208,15 @@ class MinTimeTranscription:
         opti.subject_to((z[1:] - z[:-1] - h.T * v[:-1] - h.T**2 / 2 * u) / z_s == 0)
         opti.subject_to((v[1:] - v[:-1] - h.T * u) / v_s == 0)
         opti.subject_to(V >= 0)
-        self.v_max = opti.parameter()
-        self.a_max = opti.parameter()
-        opti.subject_to(V <= self.v_max / v_s)
-        opti.subject_to(opti.bounded(-self.a_max / u_s, U, self.a_max / u_s))
+        # the limits enter scaled: (limit / scale), computed in `solve`
+        self.v_max, self.a_max = opti.parameter(), opti.parameter()
+        opti.subject_to(V <= self.v_max)
+        opti.subject_to(opti.bounded(-self.a_max, U, self.a_max))
 
         # every case: its dynamics, load bounds and crossing rule
         built: dict[tuple, ca.Function] = {}
         self.X, self.Xi, self.W, self.before, self.at, self.select = [], [], [], [], [], []
+        self.case_parameters: list[tuple[ca.MX, ...]] = []
         for c in cases:
             n_x = c.implicit.size1_in(0)
             key = (id(c.implicit), tuple(c.x_scale), tuple(c.residual_scale))
@@ -191,34 +224,36 @@ class MinTimeTranscription:
                 built[key] = collocation_residual(c.implicit, degree, c.x_scale,
                                                   c.residual_scale).map(N)
             residual = built[key]
-            # decision variables only for the loads that act; the others are fixed at 0
-            free = np.flatnonzero(c.w_upper > c.w_lower)
-            w_scale = np.maximum(np.abs(c.w_lower), np.abs(c.w_upper))[free]
+            # decision variables only for the loads that act; the others are fixed at 0;
+            # each scaled by its bound's size (a parameter), its bounds relative to that
+            free = c.free_loads
             select = np.zeros((c.implicit.size1_in(2), len(free)))
-            select[free, np.arange(len(free))] = w_scale
+            select[free, np.arange(len(free))] = 1.0
+            w_scale, w_lo, w_hi = (opti.parameter(len(free)) for _ in range(3))
+            depth = opti.parameter()
+            p = opti.parameter(max(c.parameters.size, 1))
             Xs = opti.variable(n_x, N + 1)
             Xi = opti.variable(n_x, (degree - 1) * N)
             Ws = opti.variable(len(free), N)
+            w_phys = ca.DM(select) @ (ca.repmat(w_scale, 1, N) * Ws)     # (n_w, N)
             opti.subject_to(Xs[:, 0] == c.x0 / c.x_scale)
-            R = residual(Xs[:, :-1], Xi, Xs[:, 1:], ca.DM(select) @ Ws, h)
+            R = residual(Xs[:, :-1], Xi, Xs[:, 1:], w_phys, h)
             opti.subject_to(ca.vec(R) == 0)
-            lo = np.repeat(c.w_lower[free] / w_scale, N)
-            hi = np.repeat(c.w_upper[free] / w_scale, N)
-            opti.subject_to(opti.bounded(lo, ca.vec(Ws.T), hi))
+            opti.subject_to(opti.bounded(ca.repmat(w_lo, 1, N), Ws, ca.repmat(w_hi, 1, N)))
 
             x = ca.repmat(ca.DM(c.x_scale), 1, N + 1) * Xs
+            mapped = c.branches.map(N + 1)
+            extra = [ca.repmat(p, 1, N + 1)] if c.parameters.size else []
             if c.branches_take_load:
                 # at a node the load jumps: the pieces must hold under the load on either side
-                w_phys = ca.DM(select) @ Ws                       # (n_w, N)
                 before = ca.horzcat(w_phys[:, 0], w_phys)
                 after = ca.horzcat(w_phys, w_phys[:, N - 1])
-                mapped = c.branches.map(N + 1)
-                b = ca.vertcat(mapped(x, before), mapped(x, after)) / H
+                b = ca.vertcat(mapped(x, before, *extra), mapped(x, after, *extra)) / z_s
             else:
-                b = c.branches.map(N + 1)(x) / H      # (n_branches, N+1), scaled by H
+                b = mapped(x, *extra) / z_s      # (n_branches, N+1), scaled by H
             before, at = opti.parameter(1, N + 1), opti.parameter(1, N + 1)
             zrow = ca.repmat(Z.T, b.shape[0], 1)
-            hs = c.depth / H
+            hs = depth / z_s
             opti.subject_to(ca.vec(ca.repmat(before, b.shape[0], 1) * (zrow - b)) <= 0)
             # at the crossing node (selected by the mask: one row per branch, not per node)
             opti.subject_to(hs - b @ at.T <= 0)
@@ -229,8 +264,12 @@ class MinTimeTranscription:
             self.before.append(before)
             self.at.append(at)
             self.select.append(select)
+            self.case_parameters.append((w_scale, w_lo, w_hi, depth, p))
         self.Ts, self.Hs, self.Z, self.V, self.U = Ts, Hs, Z, V, U
-        solver_options = {**IPOPT_OPTIONS, **(options or {})}
+        self.structure = [c.structure() for c in cases]
+        self.warm_start = warm_start
+        solver_options = {**IPOPT_OPTIONS, **(WARM_START_OPTIONS if warm_start else {}),
+                          **(options or {})}
         if hessian_from is not None:
             solver_options["hess_lag"] = hessian_from.hessian_of_lagrangian(opti)
         opti.solver("ipopt", solver_options)
@@ -260,13 +299,39 @@ class MinTimeTranscription:
             masks.append((before, at))
         return masks
 
+    def set_problem(self, cases: list[CollocatedCase], H: float, T_ref: float) -> None:
+        """New values for the NLP's parameters: cases of the built structure (ValueError
+        otherwise), their load bounds, depths and branch parameters, H and T_ref."""
+        if [c.structure() for c in cases] != self.structure:
+            raise ValueError("these cases differ in structure from the built NLP's")
+        opti = self.opti
+        self.cases, self.H, self.T_ref = cases, H, T_ref
+        opti.set_value(self.H_par, H)
+        opti.set_value(self.T_ref_par, T_ref)
+        for c, (w_scale, w_lo, w_hi, depth, p) in zip(cases, self.case_parameters):
+            scale = c.load_scale
+            opti.set_value(w_scale, scale)
+            opti.set_value(w_lo, c.w_lower[c.free_loads] / scale)
+            opti.set_value(w_hi, c.w_upper[c.free_loads] / scale)
+            opti.set_value(depth, c.depth)
+            opti.set_value(p, c.parameters if c.parameters.size else 0.0)
+
+    @property
+    def scales(self) -> tuple[float, float, float]:
+        """z, ż, z̈ scales: H, H/T_ref, H/T_ref²."""
+        return self.H, self.H / self.T_ref, self.H / self.T_ref**2
+
     def solve(self, guess: Guess, crossing_nodes: list[int],
-              v_max: float = np.inf, a_max: float = np.inf) -> Solution:
+              v_max: float = np.inf, a_max: float = np.inf,
+              multipliers: np.ndarray | None = None) -> Solution:
+        """Solve from `guess` for the problem last set (by the constructor or `set_problem`);
+        with `warm_start`, from `multipliers` too (zero if none are given)."""
+        self.set_problem(self.cases, self.H, self.T_ref)
         opti, N, d = self.opti, self.N, self.degree
         z_s, v_s, u_s = self.scales
         big = 1e6  # "no limit", in scaled units
-        opti.set_value(self.v_max, min(v_max, big * v_s))
-        opti.set_value(self.a_max, min(a_max, big * u_s))
+        opti.set_value(self.v_max, min(v_max / v_s, big))
+        opti.set_value(self.a_max, min(a_max / u_s, big))
         for (before, at), pb, pa in zip(self.crossing_masks(crossing_nodes), self.before, self.at):
             opti.set_value(pb, before[None, :])
             opti.set_value(pa, at[None, :])
@@ -278,7 +343,9 @@ class MinTimeTranscription:
                                                  guess.x, guess.x_inner, guess.w):
             opti.set_initial(Xs, (x / c.x_scale).T)
             opti.set_initial(Xi, (xi / c.x_scale).reshape(N * (d - 1), -1).T)
-            opti.set_initial(Ws, np.linalg.pinv(sel) @ w.T)
+            opti.set_initial(Ws, sel.T @ w.T / c.load_scale[:, None])
+        if self.warm_start:
+            opti.set_initial(opti.lam_g, 0.0 if multipliers is None else multipliers)
         sol, success, elapsed, stats = solve_opti(opti)
         value = sol.value
 
@@ -295,10 +362,11 @@ class MinTimeTranscription:
             u=np.array(value(self.U)).ravel() * u_s,
             x=list(x),
             x_inner=list(x_inner),
-            w=[(sel @ np.array(value(Ws)).reshape(sel.shape[1], N)).T
-               for sel, Ws in zip(self.select, self.W)],
+            w=[(sel @ (c.load_scale[:, None] * np.array(value(Ws)).reshape(sel.shape[1], N))).T
+               for c, sel, Ws in zip(self.cases, self.select, self.W)],
             success=success and stats.get("success", False),
             status=str(stats.get("return_status", "unknown")),
             iterations=int(stats.get("iter_count", 0)),
             solve_s=elapsed,
+            multipliers=np.array(value(opti.lam_g)).ravel(),
         )
