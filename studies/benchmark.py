@@ -7,8 +7,9 @@ For each N and each robot model inside the optimiser (nonlinear, linearised) on 
 task: the NLP build time, IPOPT's solve time and iterations, T*, and the verification time
 (DOP853 on the 10x finer grid); the baseline (step responses, min-curve) is timed once per
 repeat. With --sweep: a chamfer × friction sweep (10 × 10 points by default) through
-`studies.sweep`, with one worker and with one per core: points per second, and the median
-time per point. A benchmark, not a test: it prints, it does not assert.
+`studies.sweep`, with one worker and with one per core, cold and warm-started from a
+neighbour: points per second, the median time per point, IPOPT's median solve time and
+iterations. A benchmark, not a test: it prints, it does not assert.
 """
 
 from __future__ import annotations
@@ -31,29 +32,35 @@ from studies.sweep import grid, run_sweep
 
 
 def sweep_benchmark(points: int, repeats: int, say: Progress) -> int:
-    """Points per second of a chamfer (30–75°) × friction (0–0.45) sweep, one worker against
-    one per core; medians over `repeats` sweeps (each sweep is minutes, so 1 by default)."""
+    """Points per second of a chamfer (30–75°) × friction (0–0.45) sweep: one worker and one
+    per core, each cold and warm-started; medians over `repeats` sweeps (each sweep is
+    minutes, so 1 by default). Every configuration reuses the built NLP across points."""
     side = max(1, int(round(np.sqrt(points))))
     pts = grid({"chamfer_deg": list(np.linspace(30.0, 75.0, side)),
                 "mu": list(np.linspace(0.0, 0.45, side))})
     workers = os.cpu_count() or 1
     print(f"sweep of {len(pts)} points (chamfer 30-75 deg x mu 0-0.45), N = 100, "
-          f"{workers}-core machine; medians of {repeats} sweep(s)")
+          f"{workers}-core machine; medians of {repeats} sweep(s); the built NLP reused")
     print(f"{'workers':>7} {'warm start':>10} {'total s':>8} {'points/s':>9} {'s/point':>8} "
-          f"{'ok':>4} {'failed':>6}")
+          f"{'solve s':>8} {'iter':>5} {'builds':>6} {'ok':>4} {'failed':>6}")
     for n in sorted({1, workers}):
-        totals, per_point, ok = [], [], 0
-        for k in range(repeats):
-            say(f"sweep with {n} worker(s), run {k + 1}")
-            start = time.perf_counter()
-            rows = run_sweep(pts, workers=n, progress=False)
-            totals.append(time.perf_counter() - start)
-            per_point += [r["elapsed_s"] for r in rows]
-            ok = sum(r["status"] == "ok" for r in rows)
-        total = float(np.median(totals))
-        print(f"{n:7d} {'no':>10} {total:8.1f} {len(pts) / total:9.2f} "
-              f"{np.median(per_point):8.2f} {ok:4d} {len(pts) - ok:6d}")
-    print("warm start from a neighbour and reuse of the built NLP are not implemented yet")
+        for warm in (False, True):
+            totals, per_point, solve, iters, builds, ok = [], [], [], [], 0, 0
+            for k in range(repeats):
+                say(f"sweep with {n} worker(s), {'warm' if warm else 'cold'}, run {k + 1}")
+                start = time.perf_counter()
+                rows = run_sweep(pts, workers=n, progress=False, warm_start=warm)
+                totals.append(time.perf_counter() - start)
+                solved = [r for r in rows if r["status"] == "ok"]
+                per_point += [r["elapsed_s"] for r in rows]
+                solve += [r["solve_s"] for r in solved]
+                iters += [r["iterations"] for r in solved]
+                builds = sum(bool(r["nlp_built"]) for r in solved)
+                ok = len(solved)
+            total = float(np.median(totals))
+            print(f"{n:7d} {'yes' if warm else 'no':>10} {total:8.1f} {len(pts) / total:9.2f} "
+                  f"{np.median(per_point):8.2f} {np.median(solve):8.2f} "
+                  f"{np.median(iters):5.0f} {builds:6d} {ok:4d} {len(pts) - ok:6d}", flush=True)
     return 0
 
 

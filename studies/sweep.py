@@ -14,24 +14,29 @@ sets the configuration θ0 by inverse kinematics. Values are
 `start:stop:count` (evenly spaced, both ends included) or a comma list.
 
 Points run in a process pool, one worker per core by default, with a progress line per
-point. A point that fails — bad input (a chamfer on which the peg wedges, say), an infeasible
+point. Each worker walks its stretch of the grid in serpentine order and keeps the NLP it
+built: a point with the same robot and case structure only changes the NLP's parameter
+values (chamfer, friction, loads, misalignment sizes); a robot or hole parameter builds a new
+one. Each solve starts from its own baseline and, unless --cold, from the multipliers of the
+neighbour solved before it.
+
+A point that fails — bad input (a chamfer on which the peg wedges, say), an infeasible
 task, a solver error — is recorded with its status and message and does not stop the sweep.
 Writes results.csv (one row per point) and points.yaml (each point's summary numbers).
-
-Not done yet (issue 6 lists them): the built NLP is not reused across points with the swept
-values as parameters, and solves are not warm-started from a neighbour; each point builds
-its own problem (0.3 s of its 4–5 s).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import itertools
+import multiprocessing
 import os
+import queue as queue_module
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -154,74 +159,164 @@ def check_names(names: list[str], task_path: Path | None, robot_path: Path | Non
                              "or hole.x_m/y_m/phi_deg/elbow)")
 
 
+class PointSolver:
+    """Solves points one after another in one process, reusing built NLPs.
+
+    A planner is kept per `MinTimePlanner.key` (robot, case structures, N): a point of the
+    same key only sets the NLP's parameter values. With `warm_start`, each solve starts from
+    the multipliers of the last point solved with the same planner — along the sweep's
+    serpentine order, its nearest solved neighbour — and its own baseline as primal start
+    (the neighbour's states are not feasible for another chamfer; the baseline is)."""
+
+    def __init__(self, task_path: Path | None = None, robot_path: Path | None = None,
+                 N: int = 100, contact: bool = False, warm_start: bool = True):
+        self.task_path, self.robot_path, self.N = task_path, robot_path, N
+        self.contact, self.warm_start = contact, warm_start
+        self.planners: dict[tuple, MinTimePlanner] = {}
+        self.multipliers: dict[tuple, np.ndarray] = {}
+
+    def planner(self, model: ScaraModel, cases: list, b) -> tuple[MinTimePlanner, tuple, bool]:
+        """The planner for this point (built if its key is new) and whether it was built."""
+        key = MinTimePlanner.key(model, cases, self.N)
+        planner = self.planners.get(key)
+        if planner is None:
+            planner = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=self.N,
+                                     warm_start=self.warm_start)
+            self.planners[key] = planner
+            return planner, key, True
+        planner.retarget(model, cases, b.H, b.reference.crossing)
+        return planner, key, False
+
+    def __call__(self, point: dict) -> dict:
+        """One point: the main command's numbers, or its status and message if it fails."""
+        start = time.perf_counter()
+        row: dict = {**point, "status": "ok", "message": ""}
+        try:
+            task, robot = point_inputs(point, self.task_path, self.robot_path)
+            model = ScaraModel(robot)
+            cases = build_cases(task)
+            b = plan_baseline(model, cases)
+            planner, key, built = self.planner(model, cases, b)
+            warm = self.multipliers.get(key) if self.warm_start else None
+            result = planner.plan(b, multipliers=warm)
+            if result.solution.success:
+                self.multipliers[key] = result.solution.multipliers
+            check = verify(model, cases, result.profile)
+            row.update({
+                "T_min_s": b.reference.crossing, "T_opt_s": result.crossing,
+                "gain": 1.0 - result.crossing / b.reference.crossing,
+                "worst_case": cases[b.worst].name, "H_m": b.H,
+                "vertical_reaction_N": task.vertical_reaction(),
+                "allowable_lateral_N": task.allowable_lateral()[0],
+                "ipopt_status": result.solution.status,
+                "iterations": result.solution.iterations,
+                "solve_s": result.solution.solve_s, "nlp_built": built,
+                "warm_started": warm is not None,
+                "max_violation_m": check.max_violation, "fallback": result.fallback})
+            if self.contact:
+                v = validate_in_contact(model, cases, contact_law(task), result.profile)
+                row.update({"contact_peak_ratio": float(v.peak_ratio.max()),
+                            "contact_worst_case": cases[v.worst].name})
+        except InputError as exc:
+            row.update(status="bad_input", message=str(exc))
+        except InfeasibleError as exc:
+            row.update(status="infeasible", message=str(exc))
+        except Exception as exc:  # noqa: BLE001 - a sweep records any failure and goes on
+            row.update(status="error", message=f"{type(exc).__name__}: {exc}")
+        row["elapsed_s"] = time.perf_counter() - start
+        return row
+
+
 def evaluate(point: dict, task_path: Path | None = None, robot_path: Path | None = None,
              N: int = 100, contact: bool = False) -> dict:
-    """One point: the main command's numbers, or its status and message if it fails."""
-    start = time.perf_counter()
-    row: dict = {**point, "status": "ok", "message": ""}
-    try:
-        task, robot = point_inputs(point, task_path, robot_path)
-        model = ScaraModel(robot)
-        cases = build_cases(task)
-        b = plan_baseline(model, cases)
-        result = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=N).plan(b)
-        check = verify(model, cases, result.profile)
-        row.update({
-            "T_min_s": b.reference.crossing, "T_opt_s": result.crossing,
-            "gain": 1.0 - result.crossing / b.reference.crossing,
-            "worst_case": cases[b.worst].name, "H_m": b.H,
-            "vertical_reaction_N": task.vertical_reaction(),
-            "allowable_lateral_N": task.allowable_lateral()[0],
-            "ipopt_status": result.solution.status, "iterations": result.solution.iterations,
-            "solve_s": result.solution.solve_s, "max_violation_m": check.max_violation,
-            "fallback": result.fallback})
-        if contact:
-            v = validate_in_contact(model, cases, contact_law(task), result.profile)
-            row.update({"contact_peak_ratio": float(v.peak_ratio.max()),
-                        "contact_worst_case": cases[v.worst].name})
-    except InputError as exc:
-        row.update(status="bad_input", message=str(exc))
-    except InfeasibleError as exc:
-        row.update(status="infeasible", message=str(exc))
-    except Exception as exc:  # noqa: BLE001 - a sweep records any failure and goes on
-        row.update(status="error", message=f"{type(exc).__name__}: {exc}")
-    row["elapsed_s"] = time.perf_counter() - start
-    return row
+    """One point on its own (a fresh build, a cold start)."""
+    return PointSolver(task_path, robot_path, N, contact, warm_start=False)(point)
 
 
-def _evaluate_star(args: tuple) -> dict:
-    return evaluate(*args)
+def serpentine(shape: tuple[int, ...]) -> list[tuple[int, ...]]:
+    """Grid indices in an order where each point is a neighbour of the one before (the
+    inner parameters run back and forth)."""
+    if len(shape) == 1:
+        return [(i,) for i in range(shape[0])]
+    rest = serpentine(shape[1:])
+    return [(i, *r) for i in range(shape[0]) for r in (rest if i % 2 == 0 else rest[::-1])]
+
+
+def walk_order(points: list[dict]) -> list[int]:
+    """The points' positions in serpentine order if they form a full grid (as `grid`
+    makes them), else as given."""
+    if not points:
+        return []
+    names = list(points[0])
+    values = [list(dict.fromkeys(p[n] for p in points)) for n in names]
+    shape = tuple(len(v) for v in values)
+    if int(np.prod(shape)) != len(points) or grid(dict(zip(names, values))) != points:
+        return list(range(len(points)))
+    strides = np.cumprod((1, *shape[:0:-1]))[::-1]
+    return [int(np.dot(idx, strides)) for idx in serpentine(shape)]
+
+
+_WORKER: dict = {}
+
+
+def _start_worker(settings: tuple, queue) -> None:
+    _WORKER["solver"] = PointSolver(*settings)
+    _WORKER["queue"] = queue
+
+
+def _solve_chunk(chunk: list[tuple[int, dict]]) -> list[tuple[int, dict]]:
+    out = []
+    for i, point in chunk:
+        row = _WORKER["solver"](point)
+        _WORKER["queue"].put((i, row["status"]))
+        out.append((i, row))
+    return out
 
 
 def run_sweep(points: list[dict], task_path: Path | None = None, robot_path: Path | None = None,
               N: int = 100, contact: bool = False, workers: int | None = None,
-              progress: bool = True) -> list[dict]:
-    """All points, in grid order in the result, in parallel over `workers` processes
-    (default: one per core; 1 runs in this process)."""
-    workers = workers or os.cpu_count() or 1
-    jobs = [(p, task_path, robot_path, N, contact) for p in points]
+              progress: bool = True, warm_start: bool = True) -> list[dict]:
+    """All points, in grid order in the result. The serpentine walk over the grid is cut
+    into one contiguous stretch per worker (default: one per core; 1 runs in this
+    process), so that each solve has a solved neighbour before it in its own process."""
+    workers = max(1, min(workers or os.cpu_count() or 1, len(points)))
+    settings = (task_path, robot_path, N, contact, warm_start)
+    order = walk_order(points)
     rows: list[dict | None] = [None] * len(points)
     start = time.perf_counter()
+    done = 0
 
-    def report(done: int, row: dict) -> None:
+    def report(i: int, status: str) -> None:
+        nonlocal done
+        done += 1
         if progress:
-            elapsed = time.perf_counter() - start
             shown = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
-                              for k, v in row.items() if k in points[0])
-            print(f"… [{done}/{len(points)}] {elapsed:6.1f} s  {shown}: {row['status']}",
-                  file=sys.stderr, flush=True)
+                              for k, v in points[i].items())
+            print(f"… [{done}/{len(points)}] {time.perf_counter() - start:6.1f} s  {shown}: "
+                  f"{status}", file=sys.stderr, flush=True)
 
     if workers == 1:
-        for i, job in enumerate(jobs):
-            rows[i] = _evaluate_star(job)
-            report(i + 1, rows[i])
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(_evaluate_star, job): i for i, job in enumerate(jobs)}
-            for done, future in enumerate(as_completed(futures), 1):
-                rows[futures[future]] = future.result()
-                report(done, rows[futures[future]])
-    return [r for r in rows if r is not None]
+        solver = PointSolver(*settings)
+        for i in order:
+            rows[i] = solver(points[i])
+            report(i, rows[i]["status"])
+        return rows  # type: ignore[return-value]
+    chunks = [[(int(i), points[int(i)]) for i in part]
+              for part in np.array_split(np.array(order), workers)]
+    with multiprocessing.Manager() as manager:
+        queue = manager.Queue()
+        with ProcessPoolExecutor(max_workers=workers, initializer=_start_worker,
+                                 initargs=(settings, queue)) as pool:
+            futures = [pool.submit(_solve_chunk, chunk) for chunk in chunks]
+            while done < len(points) and not all(f.done() for f in futures):
+                with contextlib.suppress(queue_module.Empty):
+                    report(*queue.get(timeout=0.5))
+            for future in futures:
+                for i, row in future.result():
+                    rows[i] = row
+            while not queue.empty():
+                report(*queue.get())
+    return rows  # type: ignore[return-value]
 
 
 def write_results(out: Path, rows: list[dict]) -> None:
@@ -248,6 +343,8 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
                         help="also validate each optimum under the compliant contact")
     parser.add_argument("--workers", type=int, default=None,
                         help="processes (default: one per core)")
+    parser.add_argument("--cold", action="store_true",
+                        help="no warm start: every solve from its own baseline alone")
     parser.add_argument("--out", type=Path, default=Path("results/sweep"))
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
@@ -277,7 +374,7 @@ def main(argv: list[str] | None = None) -> int:
     check_names(list(args.params), args.task, args.robot)   # before hours of work
     start = time.perf_counter()
     rows = run_sweep(points, args.task, args.robot, args.N, args.contact, args.workers,
-                     progress=not args.quiet)
+                     progress=not args.quiet, warm_start=not args.cold)
     with staged_output(args.out) as out:
         write_results(out, rows)
     if not args.quiet:

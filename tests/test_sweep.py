@@ -11,7 +11,11 @@ import pytest
 from conftest import ROOT
 
 from models.errors import InputError
-from studies.sweep import grid, parse_param, parse_values, point_inputs, run_sweep
+from models.scara import ScaraModel
+from ocp.baseline import plan_baseline
+from ocp.cases import build_cases
+from ocp.min_time import MinTimePlanner
+from studies.sweep import grid, parse_param, parse_values, point_inputs, run_sweep, walk_order
 
 
 def test_value_specs():
@@ -98,3 +102,57 @@ def test_hole_parameters_set_the_configuration():
     _, robot = point_inputs({"hole.x_m": 0.4, "hole.y_m": 0.35, "hole.elbow": -1}, None, None)
     x, y, _ = hand_position(robot, np.array(robot.theta0))
     assert (x, y) == (pytest.approx(0.4), pytest.approx(0.35)) and robot.theta0[1] < 0
+
+
+def _point(chamfer: float, mu: float):
+    task, robot = point_inputs({"chamfer_deg": chamfer, "mu": mu}, None, None)
+    model = ScaraModel(robot)
+    cases = build_cases(task)
+    return model, cases, plan_baseline(model, cases)
+
+
+def test_a_reused_nlp_solves_another_point_as_a_fresh_build_does():
+    """The swept task values reach the built NLP as parameters: retargeted from 45°, μ = 0
+    to 35°, μ = 0.2, it takes the same iterations to the same T as a problem built there;
+    warm-started from the 45° multipliers it reaches the same T too."""
+    model_a, cases_a, b_a = _point(45.0, 0.0)
+    model_b, cases_b, b_b = _point(35.0, 0.2)
+    assert b_b.H != b_a.H and b_b.reference.crossing != b_a.reference.crossing
+
+    def planner(model, cases, b, warm=False):
+        return MinTimePlanner(model, cases, b.H, b.reference.crossing, N=30, linear=True,
+                              warm_start=warm)
+
+    fresh = planner(model_b, cases_b, b_b).plan(b_b)
+    reused = planner(model_a, cases_a, b_a)
+    first = reused.plan(b_a)
+    reused.retarget(model_b, cases_b, b_b.H, b_b.reference.crossing)
+    again = reused.plan(b_b)
+    assert fresh.solution.success and again.solution.success
+    assert again.T_nlp == pytest.approx(fresh.T_nlp, rel=1e-9)
+    assert again.solution.iterations == fresh.solution.iterations
+    assert first.T_nlp == pytest.approx(b_a.reference.crossing, rel=1e-4)
+
+    warm = planner(model_a, cases_a, b_a, warm=True)
+    neighbour = warm.plan(b_a)
+    warm.retarget(model_b, cases_b, b_b.H, b_b.reference.crossing)
+    started = warm.plan(b_b, multipliers=neighbour.solution.multipliers)
+    assert started.solution.success
+    assert started.T_nlp == pytest.approx(fresh.T_nlp, rel=1e-6)
+
+    other = ScaraModel(model_b.robot.replace(I2=0.08))
+    with pytest.raises(ValueError, match="another robot"):
+        reused.retarget(other, cases_b, b_b.H, b_b.reference.crossing)
+
+
+def test_serpentine_walk_visits_every_point_once_each_next_to_the_last():
+    pts = grid({"a": [1, 2, 3], "b": [4, 5], "c": [6, 7, 8]})
+    order = walk_order(pts)
+    assert sorted(order) == list(range(len(pts)))
+    index = {n: {v: i for i, v in enumerate(vals)} for n, vals in
+             (("a", [1, 2, 3]), ("b", [4, 5]), ("c", [6, 7, 8]))}
+    for i, j in zip(order[:-1], order[1:]):
+        steps = [abs(index[n][pts[i][n]] - index[n][pts[j][n]]) for n in "abc"]
+        assert sorted(steps) == [0, 0, 1]
+    scattered = [{"a": 1, "b": 4}, {"a": 2, "b": 5}]   # not a full grid: as given
+    assert walk_order(scattered) == [0, 1]
