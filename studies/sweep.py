@@ -248,6 +248,8 @@ def walk_order(points: list[dict]) -> list[int]:
     if not points:
         return []
     names = list(points[0])
+    if any(list(p) != names for p in points):
+        return list(range(len(points)))
     values = [list(dict.fromkeys(p[n] for p in points)) for n in names]
     shape = tuple(len(v) for v in values)
     if int(np.prod(shape)) != len(points) or grid(dict(zip(names, values))) != points:

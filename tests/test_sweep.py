@@ -156,3 +156,4 @@ def test_serpentine_walk_visits_every_point_once_each_next_to_the_last():
         assert sorted(steps) == [0, 0, 1]
     scattered = [{"a": 1, "b": 4}, {"a": 2, "b": 5}]   # not a full grid: as given
     assert walk_order(scattered) == [0, 1]
+    assert walk_order([{"a": 1}, {"b": 2}, {"a": 3}]) == [0, 1, 2]   # different parameters
