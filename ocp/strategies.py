@@ -9,12 +9,20 @@ the crossing, up to z = H.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import brentq
 
-from models.errors import InputError
+from models.contact import ContactLaw, simulate_contact
+from models.errors import InfeasibleError, InputError
+from models.scara import ScaraModel
 from ocp.baseline import SampledProfile
+from ocp.cases import Case
+
+SETTLE = 0.5   # after the last sample, z is held at H for this fraction of the crossing
+REPORT_DT = 1e-5   # s: loads are read this often (the contact rings below 1 kHz: ≥ 100 a period)
 
 
 def rest_to_rest_time(distance: float, v_max: float, a_max: float) -> float:
@@ -64,3 +72,93 @@ def stop_and_cross_strategy(profile: SampledProfile, height: float, v_max: float
     return Strategy(name=f"full-speed approach, stop, {profile.name}", t=profile.t, z=profile.z,
                     contact_speed=0.0, approach_s=rest_to_rest_time(height, v_max, a_max),
                     crossing_s=profile.crossing)
+
+
+def strategy_peak(model: ScaraModel, cases: list[Case], law: ContactLaw, s: Strategy,
+                  report_dt: float = REPORT_DT) -> np.ndarray:
+    """Per case, the peak contact load / allowable of a strategy's contact profile (the
+    robot at rest at first contact, z held at H for half the crossing time afterwards),
+    read every `report_dt` at most."""
+    T = s.t[-1]
+    refine = max(10, int(np.ceil(np.max(np.diff(s.t)) / report_dt)))
+    responses = simulate_contact(model, cases, law, s.t, s.z, refine=refine,
+                                 settle=SETTLE * T, assess=SETTLE * T)
+    return np.array([r.peak_ratio for r in responses])
+
+
+def first_unsafe(peak: Callable[[float], float], start: float, factor: float,
+                 limit: float, most: int = 40) -> tuple[float, float]:
+    """Walk x = start, start·factor, … until peak(x) > limit: the last safe x and the first
+    unsafe one (factor < 1 walks down). InfeasibleError if none is safe within `most`."""
+    x, last_safe = start, None
+    for _ in range(most):
+        if peak(x) <= limit:
+            last_safe = x
+        elif last_safe is not None:
+            return last_safe, x
+        x *= factor
+    raise InfeasibleError(f"no safe value found from {start:g} by factors {factor:g}")
+
+
+def safe_side(peak: Callable[[float], float], root: float, fallback: float, step: float,
+              tries: int = 3) -> float:
+    """Brent's root lies within its tolerance of peak = 1, on either side: step it towards
+    safety (× `step`) until peak ≤ 1, else the bracket's safe end."""
+    x = root
+    for _ in range(tries):
+        if peak(x) <= 1.0:
+            return x
+        x *= step
+    return fallback
+
+
+def largest_safe_speed(model: ScaraModel, cases: list[Case], law: ContactLaw, H: float,
+                       height: float, a_max: float, start: float = 1e-4,
+                       rtol: float = 1e-2) -> Strategy:
+    """The constant-speed insertion at the largest speed below which every speed keeps every
+    case's contact load within the allowable: speeds ×1.5 from `start` until one is unsafe,
+    then Brent's method on the bracket. (A straight line needs few samples: 20, so that the
+    simulation restarts rarely; the loads are still read every REPORT_DT.)"""
+    def strategy(v: float) -> Strategy:
+        return constant_speed_strategy(v, H, height, a_max, H / v / 20)
+
+    def peak(v: float) -> float:
+        return float(strategy_peak(model, cases, law, strategy(v)).max())
+
+    if peak(start) > 1.0:
+        raise InfeasibleError(f"even {start * 1e3:g} mm/s overloads a case: the allowable "
+                              "loads cannot be met at constant speed")
+    lo, hi = first_unsafe(peak, start, 1.5, 1.0)
+    v = safe_side(peak, brentq(lambda v: peak(v) - 1.0, lo, hi, rtol=rtol), lo, 1.0 - 2 * rtol)
+    return strategy(v)
+
+
+def stretched(profile: SampledProfile, factor: float) -> SampledProfile:
+    """z(t / factor): the same path, `factor` times slower."""
+    return SampledProfile(f"{profile.name} x{factor:.3g} slower", profile.t * factor,
+                          profile.z, profile.crossing * factor, profile.loads)
+
+
+def slowest_safe_stretch(model: ScaraModel, cases: list[Case], law: ContactLaw,
+                         profile: SampledProfile, height: float, v_max: float, a_max: float,
+                         rtol: float = 1e-2) -> Strategy:
+    """The paper's strategy made safe under the compliant contact: the crossing profile
+    stretched in time by the smallest factor that keeps every case within its allowable
+    load (factors ×2 until safe, then Brent's method)."""
+    def peak(f: float) -> float:
+        s = stop_and_cross_strategy(stretched(profile, f), height, v_max, a_max)
+        return float(strategy_peak(model, cases, law, s).max())
+
+    if peak(1.0) <= 1.0:
+        return stop_and_cross_strategy(profile, height, v_max, a_max)
+    f, safe = 1.0, None
+    for _ in range(12):
+        f *= 2.0
+        if peak(f) <= 1.0:
+            safe = f
+            break
+    if safe is None:
+        raise InfeasibleError(f"{profile.name} stretched {f:g} times still overloads a case")
+    f = safe_side(peak, brentq(lambda f: peak(f) - 1.0, safe / 2.0, safe, rtol=rtol), safe,
+                  1.0 + 2 * rtol)
+    return stop_and_cross_strategy(stretched(profile, f), height, v_max, a_max)

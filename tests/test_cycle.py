@@ -1,5 +1,6 @@
-"""The contact-consistent cycle problem (issue 5, in progress): the closed-form approach, and
-two single-case optima with closed-form answers solved by the same transcription."""
+"""The contact-consistent cycle problem (issue 5, in progress): the closed-form approach,
+two single-case optima with closed-form answers solved by the same transcription, and the
+safe strategies it is to be compared with."""
 
 from __future__ import annotations
 
@@ -9,8 +10,17 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from models.contact import ContactLaw, contact_loads, simulate_contact
+from ocp.baseline import plan_baseline
 from ocp.cases import build_cases
 from ocp.cycle import CycleGuess, CycleOCP, CyclePlant, approach_time, robot_plants
+from ocp.strategies import (
+    constant_speed_strategy,
+    largest_safe_speed,
+    slowest_safe_stretch,
+    stop_and_cross_strategy,
+    strategy_peak,
+    stretched,
+)
 from ocp.task import load_task
 
 
@@ -122,3 +132,41 @@ def test_single_case_optimum_passes_the_forward_simulation(model, robot):
     # and it beats stopping at first contact: arriving with speed saves approach time
     assert sol.v_c > 0.0
     assert sol.approach_s < approach_time(0.0, task.approach_height, robot.v_max, robot.a_max)
+
+
+def test_largest_safe_constant_speed_is_the_edge_of_safety(model, robot):
+    """Case b alone: at the speed found its verified contact load is within the allowable,
+    and 5 % faster it is not (the root is bracketed by independent simulations)."""
+    task = load_task()
+    case = build_cases(task)[1]
+    law = ContactLaw(stiffness=task.contact_stiffness, damping=task.contact_damping,
+                     friction=task.mu)
+    s = largest_safe_speed(model, [case], law, case.depth, task.approach_height, robot.a_max)
+    assert strategy_peak(model, [case], law, s)[0] <= 1.0
+    faster = constant_speed_strategy(1.05 * s.contact_speed, case.depth, task.approach_height,
+                                     robot.a_max, s.t[1])
+    assert strategy_peak(model, [case], law, faster)[0] > 1.0
+    # the approach runs at that speed too: from rest at a_max, then cruising
+    v = s.contact_speed
+    assert s.approach_s == pytest.approx(v / (2 * robot.a_max) + task.approach_height / v)
+
+
+def test_stretching_the_min_curve_until_safe(model, robot):
+    """Case a alone: the min-curve overloads it under the compliant contact; stretched by the
+    factor found it does not, and 5 % less stretched it does."""
+    task = load_task()
+    case = build_cases(task)[0]
+    law = ContactLaw(stiffness=task.contact_stiffness, damping=task.contact_damping,
+                     friction=task.mu)
+    b = plan_baseline(model, [case])
+    plain = stop_and_cross_strategy(b.min_curve, task.approach_height, robot.v_max,
+                                    robot.a_max)
+    assert strategy_peak(model, [case], law, plain)[0] > 1.0
+    s = slowest_safe_stretch(model, [case], law, b.min_curve, task.approach_height,
+                             robot.v_max, robot.a_max)
+    factor = s.crossing_s / b.min_curve.crossing
+    assert factor > 1.0 and strategy_peak(model, [case], law, s)[0] <= 1.0
+    less = stop_and_cross_strategy(stretched(b.min_curve, 0.95 * factor), task.approach_height,
+                                   robot.v_max, robot.a_max)
+    assert strategy_peak(model, [case], law, less)[0] > 1.0
+    assert s.approach_s == pytest.approx(plain.approach_s)   # the stop at contact is kept
