@@ -20,6 +20,7 @@ from models.errors import InfeasibleError, InputError
 from models.scara import ScaraModel
 from ocp.baseline import SampledProfile
 from ocp.cases import Case
+from ocp.profiles import insertion_below
 
 SETTLE = 0.5   # after the last sample, z is held at H for this fraction of the crossing
 REPORT_DT = 1e-5   # s: loads are read this often (the contact rings below 1 kHz: ≥ 100 a period)
@@ -133,32 +134,40 @@ def largest_safe_speed(model: ScaraModel, cases: list[Case], law: ContactLaw, H:
     return strategy(v)
 
 
-def stretched(profile: SampledProfile, factor: float) -> SampledProfile:
-    """z(t / factor): the same path, `factor` times slower."""
-    return SampledProfile(f"{profile.name} x{factor:.3g} slower", profile.t * factor,
-                          profile.z, profile.crossing * factor, profile.loads)
+def speed_capped(profile: SampledProfile, v_cap: float, a_max: float, H: float,
+                 samples: int = 1200) -> SampledProfile:
+    """The largest insertion below the profile (held at H after it) whose speed stays within
+    v_cap and acceleration within a_max (`insertion_below`), up to its crossing."""
+    T = 1.3 * max(profile.crossing, H / v_cap)
+    t = np.linspace(0.0, T, samples + 1)
+    cap = np.where(t <= profile.t[-1], profile.on(t), H)
+    found = insertion_below(t, cap, H, v_cap, a_max)
+    if found is None:
+        raise InfeasibleError(f"{profile.name}: no insertion below it within {v_cap:g} m/s")
+    z = found[0]
+    k = int(np.flatnonzero(z >= H * (1.0 - 1e-12))[0])
+    return SampledProfile(f"{profile.name} at most {v_cap * 1e3:.3g} mm/s", t[:k + 1],
+                          np.minimum(z[:k + 1], H), float(t[k]), profile.loads)
 
 
-def slowest_safe_stretch(model: ScaraModel, cases: list[Case], law: ContactLaw,
-                         profile: SampledProfile, height: float, v_max: float, a_max: float,
-                         rtol: float = 1e-2) -> Strategy:
-    """The paper's strategy made safe under the compliant contact: the crossing profile
-    stretched in time by the smallest factor that keeps every case within its allowable
-    load (factors ×2 until safe, then Brent's method)."""
-    def peak(f: float) -> float:
-        s = stop_and_cross_strategy(stretched(profile, f), height, v_max, a_max)
-        return float(strategy_peak(model, cases, law, s).max())
+def largest_safe_cap(model: ScaraModel, cases: list[Case], law: ContactLaw,
+                     profile: SampledProfile, H: float, height: float, v_max: float,
+                     a_max: float, start: float = 1e-4, rtol: float = 1e-2
+                     ) -> tuple[Strategy, float]:
+    """The paper's strategy made safe under the compliant contact: full-speed approach,
+    stop at first contact, and the crossing profile with its speed capped at the largest
+    value (×1.5 steps from `start`, then Brent's method) below which every case stays within
+    its allowable load; and that cap, m/s."""
+    def strategy(v: float) -> Strategy:
+        return stop_and_cross_strategy(speed_capped(profile, v, a_max, H), height, v_max,
+                                       a_max)
 
-    if peak(1.0) <= 1.0:
-        return stop_and_cross_strategy(profile, height, v_max, a_max)
-    f, safe = 1.0, None
-    for _ in range(12):
-        f *= 2.0
-        if peak(f) <= 1.0:
-            safe = f
-            break
-    if safe is None:
-        raise InfeasibleError(f"{profile.name} stretched {f:g} times still overloads a case")
-    f = safe_side(peak, brentq(lambda f: peak(f) - 1.0, safe / 2.0, safe, rtol=rtol), safe,
-                  1.0 + 2 * rtol)
-    return stop_and_cross_strategy(stretched(profile, f), height, v_max, a_max)
+    def peak(v: float) -> float:
+        return float(strategy_peak(model, cases, law, strategy(v)).max())
+
+    if peak(start) > 1.0:
+        raise InfeasibleError(f"{profile.name} capped at {start * 1e3:g} mm/s still overloads "
+                              "a case")
+    lo, hi = first_unsafe(peak, start, 1.5, 1.0)
+    v = safe_side(peak, brentq(lambda v: peak(v) - 1.0, lo, hi, rtol=rtol), lo, 1.0 - 2 * rtol)
+    return strategy(v), v

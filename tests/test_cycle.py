@@ -15,11 +15,11 @@ from ocp.cases import build_cases
 from ocp.cycle import CycleGuess, CycleOCP, CyclePlant, approach_time, robot_plants
 from ocp.strategies import (
     constant_speed_strategy,
+    largest_safe_cap,
     largest_safe_speed,
-    slowest_safe_stretch,
+    speed_capped,
     stop_and_cross_strategy,
     strategy_peak,
-    stretched,
 )
 from ocp.task import load_task
 
@@ -151,9 +151,11 @@ def test_largest_safe_constant_speed_is_the_edge_of_safety(model, robot):
     assert s.approach_s == pytest.approx(v / (2 * robot.a_max) + task.approach_height / v)
 
 
-def test_stretching_the_min_curve_until_safe(model, robot):
-    """Case a alone: the min-curve overloads it under the compliant contact; stretched by the
-    factor found it does not, and 5 % less stretched it does."""
+def test_capping_the_min_curve_speed_until_safe(model, robot):
+    """Case a alone: the min-curve overloads it under the compliant contact; with its speed
+    capped at the value found it does not, and capped 10 % higher it does (the peak is not
+    monotone in the cap: the capped profile changes shape with it, and 2 % or 5 % higher can
+    be safe again); the capped profile keeps below the min-curve and within the cap."""
     task = load_task()
     case = build_cases(task)[0]
     law = ContactLaw(stiffness=task.contact_stiffness, damping=task.contact_damping,
@@ -162,11 +164,12 @@ def test_stretching_the_min_curve_until_safe(model, robot):
     plain = stop_and_cross_strategy(b.min_curve, task.approach_height, robot.v_max,
                                     robot.a_max)
     assert strategy_peak(model, [case], law, plain)[0] > 1.0
-    s = slowest_safe_stretch(model, [case], law, b.min_curve, task.approach_height,
-                             robot.v_max, robot.a_max)
-    factor = s.crossing_s / b.min_curve.crossing
-    assert factor > 1.0 and strategy_peak(model, [case], law, s)[0] <= 1.0
-    less = stop_and_cross_strategy(stretched(b.min_curve, 0.95 * factor), task.approach_height,
-                                   robot.v_max, robot.a_max)
-    assert strategy_peak(model, [case], law, less)[0] > 1.0
+    s, v_cap = largest_safe_cap(model, [case], law, b.min_curve, b.H, task.approach_height,
+                                robot.v_max, robot.a_max)
+    assert strategy_peak(model, [case], law, s)[0] <= 1.0
+    assert np.max(np.diff(s.z) / np.diff(s.t)) <= v_cap * (1 + 1e-6)
+    assert np.all(s.z <= b.min_curve.on(s.t) + 1e-12)
+    higher = speed_capped(b.min_curve, 1.1 * v_cap, robot.a_max, b.H)
+    faster = stop_and_cross_strategy(higher, task.approach_height, robot.v_max, robot.a_max)
+    assert strategy_peak(model, [case], law, faster)[0] > 1.0
     assert s.approach_s == pytest.approx(plain.approach_s)   # the stop at contact is kept
