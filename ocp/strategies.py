@@ -21,8 +21,8 @@ from models.scara import ScaraModel
 from ocp.baseline import SampledProfile
 from ocp.cases import Case
 from ocp.profiles import insertion_below
+from ocp.validation import SETTLE
 
-SETTLE = 0.5   # after the last sample, z is held at H for this fraction of the crossing
 REPORT_DT = 1e-5   # s: loads are read this often (the contact rings below 1 kHz: ≥ 100 a period)
 
 
@@ -113,6 +113,19 @@ def safe_side(peak: Callable[[float], float], root: float, fallback: float, step
     return fallback
 
 
+def edge_of_safety(peak: Callable[[float], float], start: float, rtol: float, what: str
+                   ) -> float:
+    """The largest speed below which every speed is safe (peak ≤ 1): ×1.5 steps from a safe
+    `start` until one is unsafe, then Brent's method on that bracket, stepped to its safe side.
+    InfeasibleError if `start` is already unsafe."""
+    if peak(start) > 1.0:
+        raise InfeasibleError(f"even {start * 1e3:g} mm/s overloads a case {what}: the "
+                              "allowable loads cannot be met")
+    lo, hi = first_unsafe(peak, start, 1.5, 1.0)
+    root = brentq(lambda v: peak(v) - 1.0, lo, hi, rtol=rtol)
+    return safe_side(peak, root, lo, 1.0 - 2 * rtol)
+
+
 def largest_safe_speed(model: ScaraModel, cases: list[Case], law: ContactLaw, H: float,
                        height: float, a_max: float, start: float = 1e-4,
                        rtol: float = 1e-2) -> Strategy:
@@ -126,12 +139,7 @@ def largest_safe_speed(model: ScaraModel, cases: list[Case], law: ContactLaw, H:
     def peak(v: float) -> float:
         return float(strategy_peak(model, cases, law, strategy(v)).max())
 
-    if peak(start) > 1.0:
-        raise InfeasibleError(f"even {start * 1e3:g} mm/s overloads a case: the allowable "
-                              "loads cannot be met at constant speed")
-    lo, hi = first_unsafe(peak, start, 1.5, 1.0)
-    v = safe_side(peak, brentq(lambda v: peak(v) - 1.0, lo, hi, rtol=rtol), lo, 1.0 - 2 * rtol)
-    return strategy(v)
+    return strategy(edge_of_safety(peak, start, rtol, "at constant speed"))
 
 
 def speed_capped(profile: SampledProfile, v_cap: float, a_max: float, H: float,
@@ -165,9 +173,5 @@ def largest_safe_cap(model: ScaraModel, cases: list[Case], law: ContactLaw,
     def peak(v: float) -> float:
         return float(strategy_peak(model, cases, law, strategy(v)).max())
 
-    if peak(start) > 1.0:
-        raise InfeasibleError(f"{profile.name} capped at {start * 1e3:g} mm/s still overloads "
-                              "a case")
-    lo, hi = first_unsafe(peak, start, 1.5, 1.0)
-    v = safe_side(peak, brentq(lambda v: peak(v) - 1.0, lo, hi, rtol=rtol), lo, 1.0 - 2 * rtol)
+    v = edge_of_safety(peak, start, rtol, f"with {profile.name} capped")
     return strategy(v), v

@@ -273,6 +273,7 @@ class MinTimeTranscription:
         if hessian_from is not None:
             solver_options["hess_lag"] = hessian_from.hessian_of_lagrangian(opti)
         opti.solver("ipopt", solver_options)
+        self.set_problem(cases, H, T_ref)
 
     def hessian_of_lagrangian(self, other: ca.Opti | None = None) -> ca.Function:
         """IPOPT's (x, p, λ_f, λ_g) -> triu(∇²L) of this NLP; checked against `other`'s sizes."""
@@ -326,7 +327,6 @@ class MinTimeTranscription:
               multipliers: np.ndarray | None = None) -> Solution:
         """Solve from `guess` for the problem last set (by the constructor or `set_problem`);
         with `warm_start`, from `multipliers` too (zero if none are given)."""
-        self.set_problem(self.cases, self.H, self.T_ref)
         opti, N, d = self.opti, self.N, self.degree
         z_s, v_s, u_s = self.scales
         big = 1e6  # "no limit", in scaled units

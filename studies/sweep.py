@@ -227,12 +227,6 @@ class PointSolver:
         return row
 
 
-def evaluate(point: dict, task_path: Path | None = None, robot_path: Path | None = None,
-             N: int = 100, contact: bool = False) -> dict:
-    """One point on its own (a fresh build, a cold start)."""
-    return PointSolver(task_path, robot_path, N, contact, warm_start=False)(point)
-
-
 def serpentine(shape: tuple[int, ...]) -> list[tuple[int, ...]]:
     """Grid indices in an order where each point is a neighbour of the one before (the
     inner parameters run back and forth)."""
