@@ -4,15 +4,19 @@ CasADi's CVODES (BDF, Newton, tolerances 1e-11 relative on states scaled to orde
 integrates the equations of motion; the paper used a 5th-order Runge–Kutta–Verner method
 (ERRATA 9). Loads are piecewise constant in time: a step is one piece, an optimiser's load
 history is one piece per interval. Between samples the state is refined by integrating from
-the sample below (`Response.state_at`), which is what root-finding on crossings uses.
+each constant-load run of samples by the cubic Hermite interpolant of the states and their
+rates (`Response.state_at`, scipy's CubicHermiteSpline), which is what root-finding on
+crossings uses: on the 10 µs export grid its error is (ω h)⁴/384 of a mode's amplitude, 1e-8
+for the 709 Hz wrist mode and 7e-14 for the arm's, below what the crossing times resolve.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
+from scipy.interpolate import CubicHermiteSpline
 
 from models.scara import ScaraModel
 
@@ -37,6 +41,7 @@ class Simulator:
     """
 
     def __init__(self, ode: ca.Function, x_scale: np.ndarray, reltol: float = RELTOL):
+        self.ode = ode
         self.x_scale = np.asarray(x_scale, float)
         n_x, n_w = ode.size1_in(0), ode.size1_in(1)
         xs = ca.SX.sym("xs", n_x)
@@ -122,11 +127,32 @@ class Response:
     x: np.ndarray
     w: np.ndarray
     simulator: Simulator
+    _dense: dict = field(default_factory=dict, repr=False, compare=False)
 
     def state_at(self, t: float) -> np.ndarray:
-        """The state at any time in the span, integrated from the sample below."""
+        """The state at any time in the span: the cubic Hermite interpolant of the samples
+        and their rates within the run of constant load that holds t."""
         j = int(np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.t) - 2))
-        return self.simulator.flow(self.x[j], self.w[j], t - self.t[j])
+        return self._dense_piece(j)(t)
+
+    def _dense_piece(self, j: int) -> CubicHermiteSpline:
+        """The interpolant of the constant-load run holding interval j, built on first use
+        (the rates at its ends under the run's own load: at a load step they jump)."""
+        start = self._run_starts()
+        k = int(np.searchsorted(start, j, side="right") - 1)
+        if k not in self._dense:
+            a, b = start[k], (start[k + 1] if k + 1 < len(start) else len(self.w))
+            x = self.x[a:b + 1]
+            rates = np.array(self.simulator.ode.map(len(x))(x.T, np.repeat(
+                self.w[a][:, None], len(x), axis=1))).T
+            self._dense[k] = CubicHermiteSpline(self.t[a:b + 1], x, rates, axis=0)
+        return self._dense[k]
+
+    def _run_starts(self) -> np.ndarray:
+        if "starts" not in self._dense:
+            change = np.flatnonzero(np.any(self.w[1:] != self.w[:-1], axis=1)) + 1
+            self._dense["starts"] = np.r_[0, change]
+        return self._dense["starts"]
 
 
 def step_response(model: ScaraModel, w: np.ndarray, t: np.ndarray,

@@ -132,6 +132,21 @@ def test_state_between_samples_matches_dop853(model, responses):
         assert (np.abs(r.state_at(s) - ref) / scale).max() < 1e-6
 
 
+def test_state_between_samples_within_hermite_error_bound(model):
+    """The dense output against CVODES restarted from the sample below: within the cubic
+    Hermite interpolant's error (ω h)⁴/384 of the fastest mode (relative to each state's
+    largest magnitude), at three sample spacings."""
+    w_max = model.natural_frequencies().max()
+    for h in (1e-5, 2e-5, 5e-5):
+        t = np.arange(0.0, 0.02 + h / 2, h)
+        r = step_response(model, np.array([25.0, -25.0, 0.5]), t)
+        scale = np.abs(r.x).max(axis=0)
+        for s in np.linspace(3e-4, 0.0197, 13) + 0.37 * h:
+            j = np.searchsorted(t, s) - 1
+            ref = r.simulator.flow(r.x[j], r.w[j], s - t[j])
+            assert (np.abs(r.state_at(s) - ref) / scale).max() <= 1.05 * (w_max * h) ** 4 / 384
+
+
 # --- linearised response -------------------------------------------------------------------
 
 @pytest.mark.parametrize("load", ["all", "tau"])
