@@ -70,6 +70,67 @@ def inertial_vector(robot: RobotParameters) -> np.ndarray:
     return np.array([getattr(robot, name) for name in INERTIAL])
 
 
+# The robot as numbers a problem built once for many robots (a sweep) takes as parameters.
+# For a SCARA M(θ) = A + B cos θ2 exactly (its links couple only through the elbow angle), so
+# the inertial parameters reduce to A and B, and the hand's kinematics needs only a1, a2:
+# m = [A (upper triangle, 6), B (6), k (3), c (3), a1, a2, θ0 (3), J0 = J_H(θ0) (row-major, 9),
+#      M0 = M(θ0) (upper triangle, 6)].
+N_DYNAMIC = 38
+
+
+def _symmetric(v: ca.SX) -> ca.SX:
+    return ca.vertcat(ca.horzcat(v[0], v[1], v[2]), ca.horzcat(v[1], v[3], v[4]),
+                      ca.horzcat(v[2], v[4], v[5]))
+
+
+def _upper(M: np.ndarray) -> np.ndarray:
+    return M[np.triu_indices(3)]
+
+
+def _parametric() -> dict[str, ca.Function]:
+    """The implicit dynamics with the robot's numbers m as an input (same equations as
+    `ScaraModel.implicit` / `implicit_linear`): cheap per evaluation, since every product
+    of inertial parameters is folded into A and B before the problem sees them."""
+    x, xdot, w = ca.SX.sym("x", 6), ca.SX.sym("xdot", 6), ca.SX.sym("w", 3)
+    m = ca.SX.sym("m", N_DYNAMIC)
+    A, B = _symmetric(m[0:6]), _symmetric(m[6:12])
+    K, C = ca.diag(m[12:15]), ca.diag(m[15:18])
+    theta0, J0 = m[20:23], ca.reshape(m[23:32], 3, 3).T
+    kinematic = ca.vertcat(0.0, 0.0, 0.0, m[18], m[19], 0.0, 0.0, 0.0, 0.0, 0.0)
+    q, dq = x[:3], x[3:]
+    theta = ca.SX.sym("theta", 3)
+    dtheta = ca.SX.sym("dtheta", 3)
+    M_of = A + B * ca.cos(theta[1])
+    kinetic = 0.5 * ca.dot(dtheta, M_of @ dtheta)
+    V_of = ca.jtimes(M_of @ dtheta, theta, dtheta) - ca.gradient(kinetic, theta)
+    inertia = ca.Function("inertia", [theta, dtheta, m], [M_of, V_of])
+    M, V = inertia(theta0 + q, dq, m)
+    tau = SYMBOLIC["hand_jacobian"](theta0 + q, kinematic).T @ w
+    exact = ca.vertcat(xdot[:3] - dq, M @ xdot[3:] - (tau - V - K @ q - C @ dq))
+    M0 = _symmetric(m[32:38])
+    linear = ca.vertcat(xdot[:3] - dq, M0 @ xdot[3:] - (J0.T @ w - K @ q - C @ dq))
+    return {
+        "implicit": ca.Function("implicit_m", [x, xdot, w, m], [exact],
+                                ["x", "xdot", "w", "m"], ["residual"]),
+        "implicit_linear": ca.Function("implicit_linear_m", [x, xdot, w, m], [linear],
+                                       ["x", "xdot", "w", "m"], ["residual"]),
+    }
+
+
+PARAMETRIC = _parametric()
+
+
+def dynamic_parameters(robot: RobotParameters) -> np.ndarray:
+    """m of `PARAMETRIC`'s functions for a robot (A = M at θ2 = π/2, B = M(0) − A)."""
+    P = inertial_vector(robot)
+    A = np.array(SYMBOLIC["mass_matrix"]([0.0, np.pi / 2, 0.0], P))
+    B = np.array(SYMBOLIC["mass_matrix"]([0.0, 0.0, 0.0], P)) - A
+    J0 = np.array(SYMBOLIC["hand_jacobian"](robot.theta0, P))
+    M0 = np.array(SYMBOLIC["mass_matrix"](robot.theta0, P))
+    return np.r_[_upper(A), _upper(B), robot.k, robot.c, robot.a1, robot.a2, robot.theta0,
+                 J0.ravel(), _upper(M0)]
+
+
 def mass_matrix_numeric(robot: RobotParameters, theta2: float) -> np.ndarray:
     """M(θ) of a robot at θ2 (M does not depend on θ1, θ3)."""
     return np.array(SYMBOLIC["mass_matrix"]([0.0, theta2, 0.0], inertial_vector(robot)))

@@ -15,7 +15,7 @@ import casadi as ca
 import numpy as np
 
 from models.errors import InfeasibleError
-from models.scara import ScaraModel
+from models.scara import N_DYNAMIC, PARAMETRIC, ScaraModel, dynamic_parameters
 from models.simulation import LoadHistory, state_scale
 from ocp.baseline import Baseline, SampledProfile, largest_profile, limit, limits_margin
 from ocp.cases import Case
@@ -32,29 +32,39 @@ SNAP = 1e-6    # loads this close to a bound (relative to the range) are on it
 def collocated_cases(model: ScaraModel, cases: list[Case], linear: bool = False
                      ) -> list[CollocatedCase]:
     """Each case as the transcription sees it: the robot's implicit ODE, load bounds and
-    the Eq. 4 branches as functions of the state."""
-    implicit = model.implicit_linear if linear else model.implicit
+    the Eq. 4 branches as functions of the state.
+
+    The robot enters as numbers the NLP takes as parameters — its dynamic parameters m
+    (`models.scara.dynamic_parameters`: inertia, stiffness, damping, θ0, J0), the state and
+    residual scales and the gripper's compliance — so one build serves every robot; only a
+    rigid against a compliant gripper changes the branches' form."""
+    implicit = PARAMETRIC["implicit_linear" if linear else "implicit"]
+    r_values = dynamic_parameters(model.robot)
     x = ca.SX.sym("x", 6)
-    delta = ca.DM(model.J0) @ x[:3]
+    r = ca.SX.sym("m", N_DYNAMIC)
+    delta = ca.reshape(r[23:32], 3, 3).T @ x[:3]     # J0 q
     x_scale = state_scale(model)
     # residual scales: joint rates for the kinematic rows, spring torques for the dynamic ones
     residual_scale = np.r_[x_scale[3:], np.diag(model.K) * x_scale[:3]]
     C = model.robot.gripper_compliance
     w = ca.SX.sym("w", 3)
     p = ca.SX.sym("p", len(PARAMETERS))
+    gripper = ca.SX.sym("C_g")
     out = []
     for c in cases:
         lo, hi = c.load_bounds
         pieces = branch_function(c.structure)
         name = f"{pieces.name()}_{''.join('p' if s > 0 else 'm' for s in c.signs)}"
         if C == 0.0:
-            branches = ca.Function(name, [x, p], [pieces(delta, p)])
+            branches = ca.Function(name, [x, ca.vertcat(p, r)], [pieces(delta, p)])
+            values = np.r_[c.parameters, r_values]
         else:   # the peg: the hand's deflection plus the gripper's give C_g [Fx, Fy, 0]
-            peg = delta + C * ca.vertcat(w[0], w[1], 0.0)
-            branches = ca.Function(name, [x, w, p], [pieces(peg, p)])
+            peg = delta + gripper * ca.vertcat(w[0], w[1], 0.0)
+            branches = ca.Function(name, [x, w, ca.vertcat(p, r, gripper)], [pieces(peg, p)])
+            values = np.r_[c.parameters, r_values, C]
         out.append(CollocatedCase(c.name, implicit, np.zeros(6), x_scale, residual_scale,
                                   lo, hi, branches, c.depth, branches_take_load=C != 0.0,
-                                  parameters=c.parameters))
+                                  parameters=values, model_parameters=r_values))
     return out
 
 
@@ -94,22 +104,23 @@ class MinTimePlanner:
     @staticmethod
     def key(model: ScaraModel, cases: list[Case], N: int = 100, degree: int = 2,
             linear: bool = False) -> tuple:
-        """Planners of equal key share one NLP: same robot, same case structures (faces,
-        rotation, signs), same grid. The task's numbers (chamfer, friction, loads,
-        misalignment sizes) are its parameters."""
-        robot = tuple(sorted((k, repr(v)) for k, v in model.robot.as_dict().items()))
+        """Planners of equal key share one NLP: same case structures (faces, rotation,
+        signs), same kind of gripper (rigid or compliant), same grid. The robot's numbers
+        and the task's (chamfer, friction, loads, misalignment sizes) are its parameters."""
+        compliant = model.robot.gripper_compliance != 0.0
         shapes = tuple((c.structure, tuple(c.signs), tuple(c.acting)) for c in cases)
-        return robot, shapes, N, degree, linear
+        return compliant, shapes, N, degree, linear
 
     def retarget(self, model: ScaraModel, cases: list[Case], H: float, T_ref: float) -> None:
-        """Point the built NLP at another task of the same key (ValueError otherwise):
-        only its parameter values change, nothing is rebuilt."""
+        """Point the built NLP at another robot or task of the same key (ValueError
+        otherwise): only its parameter values change, nothing is rebuilt."""
         if self.key(model, cases, self.N, self.degree, self.linear) != self.key(
                 self.model, self.cases, self.N, self.degree, self.linear):
-            raise ValueError("retarget: another robot or case structure needs its own planner")
-        collocated = collocated_cases(model, cases, self.linear)
-        self.nlp.set_problem(collocated, H, T_ref)
-        self.model, self.cases, self.collocated, self.H = model, cases, collocated, H
+            raise ValueError("retarget: another case structure or kind of gripper needs its "
+                             "own planner")
+        self.nlp.set_problem(collocated_cases(model, cases, self.linear), H, T_ref)
+        self.model, self.cases, self.H = model, cases, H
+        self.collocated = self.nlp.cases
 
     def guess(self, baseline: Baseline, v_max: float, a_max: float) -> tuple[Guess, list[int]]:
         """The baseline on the NLP grid: step loads, their responses, the largest insertion

@@ -65,7 +65,7 @@ WARM_START_OPTIONS = {
 @dataclass
 class CollocatedCase:
     name: str
-    implicit: ca.Function     # (x, ẋ, w) -> F, physical units; the ODE is F = 0
+    implicit: ca.Function     # (x, ẋ, w[, r]) -> F, physical units; the ODE is F = 0
     x0: np.ndarray
     x_scale: np.ndarray
     residual_scale: np.ndarray
@@ -75,6 +75,7 @@ class CollocatedCase:
     depth: float              # h, m                     branches_take_load; p last if any
     branches_take_load: bool = False   # the pieces depend on the load too (gripper give)
     parameters: np.ndarray = field(default_factory=lambda: np.zeros(0))  # p of `branches`
+    model_parameters: np.ndarray = field(default_factory=lambda: np.zeros(0))  # r of `implicit`
 
     @property
     def free_loads(self) -> np.ndarray:
@@ -87,10 +88,11 @@ class CollocatedCase:
         return np.maximum(np.abs(self.w_lower), np.abs(self.w_upper))[free]
 
     def structure(self) -> tuple:
-        """What the built NLP depends on; everything else (loads, depth, p) is a parameter."""
-        return (self.implicit.name(), tuple(self.x_scale), tuple(self.residual_scale),
-                tuple(self.free_loads), self.branches.name(), self.branches_take_load,
-                self.parameters.size)
+        """What the built NLP depends on; everything else (start state, scales, loads, depth,
+        p, r) is a parameter."""
+        return (self.implicit.name(), self.x0.size, tuple(self.free_loads),
+                self.branches.name(), self.branches_take_load, self.parameters.size,
+                self.model_parameters.size)
 
 
 @dataclass
@@ -143,28 +145,31 @@ def collocation_matrix(degree: int) -> tuple[np.ndarray, np.ndarray]:
     return tau, D
 
 
-def collocation_residual(implicit: ca.Function, degree: int, x_scale: np.ndarray,
-                         residual_scale: np.ndarray) -> ca.Function:
+def collocation_residual(implicit: ca.Function, degree: int) -> ca.Function:
     """F at the d collocation points of one interval, scaled; inputs scaled too.
 
-    (xk, inner, xnext, w, h) -> (n_x, d): the interval's start, its d − 1 inner points and its
-    end (the last Radau point), the load and the interval length.
+    (xk, inner, xnext, w, h, r, S, R) -> (n_x, d): the interval's start, its d − 1 inner
+    points and its end (the last Radau point), the load, the interval length, the model's
+    parameters r (if `implicit` takes any), the state scale S and the residual scale R.
     """
     n_x, n_w = implicit.size1_in(0), implicit.size1_in(2)
+    n_r = implicit.size1_in(3) if implicit.n_in() > 3 else 0
     _, D = collocation_matrix(degree)
     xk = ca.SX.sym("xk", n_x)
     inner = ca.SX.sym("inner", n_x, degree - 1)
     xnext = ca.SX.sym("xnext", n_x)
     w = ca.SX.sym("w", n_w)
     h = ca.SX.sym("h")
-    S = ca.DM(x_scale)
+    r = ca.SX.sym("r", n_r)
+    S, R = ca.SX.sym("S", n_x), ca.SX.sym("R", n_x)
     P = ca.horzcat(xk, inner, xnext) * ca.repmat(S, 1, degree + 1)   # physical states
     res = []
     for j in range(1, degree + 1):
         xdot = P @ ca.DM(D[:, j]) / h
-        res.append(implicit(P[:, j], xdot, w) / ca.DM(residual_scale))
-    return ca.Function("collocation", [xk, inner, xnext, w, h], [ca.horzcat(*res)],
-                       ["xk", "inner", "xnext", "w", "h"], ["residual"])
+        F = implicit(P[:, j], xdot, w, r) if n_r else implicit(P[:, j], xdot, w)
+        res.append(F / R)
+    return ca.Function("collocation", [xk, inner, xnext, w, h, r, S, R], [ca.horzcat(*res)],
+                       ["xk", "inner", "xnext", "w", "h", "r", "S", "R"], ["residual"])
 
 
 class MinTimeTranscription:
@@ -178,8 +183,9 @@ class MinTimeTranscription:
         linearised model: cheap to evaluate, and the solution is still this problem's KKT
         point, since residuals and Jacobians stay exact.
 
-        H, T_ref, each case's load bounds, depth and branch parameters are NLP parameters:
-        `solve` takes new ones for cases of the same `structure()` without a rebuild.
+        H, T_ref and each case's start state, scales, load bounds, depth, branch parameters
+        and model parameters are NLP parameters: `set_problem` takes new ones for cases of
+        the same `structure()` without a rebuild.
         `warm_start`: `solve` takes multipliers (a neighbour's) with the guess."""
         self.cases, self.H, self.N, self.T_ref, self.degree = cases, H, N, T_ref, degree
         self.tau = radau_points(degree)
@@ -219,11 +225,9 @@ class MinTimeTranscription:
         self.case_parameters: list[tuple[ca.MX, ...]] = []
         for c in cases:
             n_x = c.implicit.size1_in(0)
-            key = (id(c.implicit), tuple(c.x_scale), tuple(c.residual_scale))
-            if key not in built:
-                built[key] = collocation_residual(c.implicit, degree, c.x_scale,
-                                                  c.residual_scale).map(N)
-            residual = built[key]
+            if id(c.implicit) not in built:
+                built[id(c.implicit)] = collocation_residual(c.implicit, degree).map(N)
+            residual = built[id(c.implicit)]
             # decision variables only for the loads that act; the others are fixed at 0;
             # each scaled by its bound's size (a parameter), its bounds relative to that
             free = c.free_loads
@@ -232,16 +236,19 @@ class MinTimeTranscription:
             w_scale, w_lo, w_hi = (opti.parameter(len(free)) for _ in range(3))
             depth = opti.parameter()
             p = opti.parameter(max(c.parameters.size, 1))
+            r = opti.parameter(max(c.model_parameters.size, 1))
+            x0, x_scale, res_scale = (opti.parameter(n_x) for _ in range(3))
             Xs = opti.variable(n_x, N + 1)
             Xi = opti.variable(n_x, (degree - 1) * N)
             Ws = opti.variable(len(free), N)
             w_phys = ca.DM(select) @ (ca.repmat(w_scale, 1, N) * Ws)     # (n_w, N)
-            opti.subject_to(Xs[:, 0] == c.x0 / c.x_scale)
-            R = residual(Xs[:, :-1], Xi, Xs[:, 1:], w_phys, h)
+            opti.subject_to(Xs[:, 0] == x0)
+            R = residual(Xs[:, :-1], Xi, Xs[:, 1:], w_phys, h,
+                         r[:c.model_parameters.size], x_scale, res_scale)
             opti.subject_to(ca.vec(R) == 0)
             opti.subject_to(opti.bounded(ca.repmat(w_lo, 1, N), Ws, ca.repmat(w_hi, 1, N)))
 
-            x = ca.repmat(ca.DM(c.x_scale), 1, N + 1) * Xs
+            x = ca.repmat(x_scale, 1, N + 1) * Xs
             mapped = c.branches.map(N + 1)
             extra = [ca.repmat(p, 1, N + 1)] if c.parameters.size else []
             if c.branches_take_load:
@@ -264,7 +271,8 @@ class MinTimeTranscription:
             self.before.append(before)
             self.at.append(at)
             self.select.append(select)
-            self.case_parameters.append((w_scale, w_lo, w_hi, depth, p))
+            self.case_parameters.append((w_scale, w_lo, w_hi, depth, p, r, x0, x_scale,
+                                         res_scale))
         self.Ts, self.Hs, self.Z, self.V, self.U = Ts, Hs, Z, V, U
         self.structure = [c.structure() for c in cases]
         self.warm_start = warm_start
@@ -302,14 +310,20 @@ class MinTimeTranscription:
 
     def set_problem(self, cases: list[CollocatedCase], H: float, T_ref: float) -> None:
         """New values for the NLP's parameters: cases of the built structure (ValueError
-        otherwise), their load bounds, depths and branch parameters, H and T_ref."""
+        otherwise), their start states, scales, load bounds, depths, branch and model
+        parameters, H and T_ref."""
         if [c.structure() for c in cases] != self.structure:
             raise ValueError("these cases differ in structure from the built NLP's")
         opti = self.opti
         self.cases, self.H, self.T_ref = cases, H, T_ref
         opti.set_value(self.H_par, H)
         opti.set_value(self.T_ref_par, T_ref)
-        for c, (w_scale, w_lo, w_hi, depth, p) in zip(cases, self.case_parameters):
+        for c, (w_scale, w_lo, w_hi, depth, p, r, x0, x_scale, res_scale) in zip(
+                cases, self.case_parameters):
+            opti.set_value(r, c.model_parameters if c.model_parameters.size else 0.0)
+            opti.set_value(x0, c.x0 / c.x_scale)
+            opti.set_value(x_scale, c.x_scale)
+            opti.set_value(res_scale, c.residual_scale)
             scale = c.load_scale
             opti.set_value(w_scale, scale)
             opti.set_value(w_lo, c.w_lower[c.free_loads] / scale)

@@ -15,10 +15,11 @@ sets the configuration θ0 by inverse kinematics. Values are
 
 Points run in a process pool, one worker per core by default, with a progress line per
 point. Each worker walks its stretch of the grid in serpentine order and keeps the NLP it
-built: a point with the same robot and case structure only changes the NLP's parameter
-values (chamfer, friction, loads, misalignment sizes); a robot or hole parameter builds a new
-one. Each solve starts from its own baseline and, unless --cold, from the multipliers of the
-neighbour solved before it.
+built: a point with the same case structure only changes the NLP's parameter values (the
+task's chamfer, friction, loads and misalignment sizes, and the robot's inertia, stiffness,
+damping and configuration); only a change of case structure or of gripper kind (rigid or
+compliant) builds a new one. Each solve starts from its own baseline and, unless --cold,
+from the multipliers of the neighbour solved before it.
 
 A point that fails — bad input (a chamfer on which the peg wedges, say), an infeasible
 task, a solver error — is recorded with its status and message and does not stop the sweep.
@@ -162,8 +163,8 @@ def check_names(names: list[str], task_path: Path | None, robot_path: Path | Non
 class PointSolver:
     """Solves points one after another in one process, reusing built NLPs.
 
-    A planner is kept per `MinTimePlanner.key` (robot, case structures, N): a point of the
-    same key only sets the NLP's parameter values. With `warm_start`, each solve starts from
+    A planner is kept per `MinTimePlanner.key` (case structures, gripper kind, N): a point of
+    the same key only sets the NLP's parameter values. With `warm_start`, each solve starts from
     the multipliers of the last point solved with the same planner — along the sweep's
     serpentine order, its nearest solved neighbour — and its own baseline as primal start
     (the neighbour's states are not feasible for another chamfer; the baseline is)."""

@@ -216,3 +216,32 @@ def test_natural_frequencies_and_static_deflection(model, params):
     # at the static deflection the linearised model is at rest
     acc = np.array(model.ode_linear(np.r_[q_static, 0, 0, 0], w)).ravel()
     assert np.abs(acc).max() < 1e-9 * np.abs(np.linalg.solve(M0, J0.T @ w)).max()
+
+
+def test_parametric_dynamics_equal_the_model_built_for_each_robot(robot):
+    """The problem-side dynamics with the robot's numbers as an input (M = A + B cos θ2,
+    `dynamic_parameters`) against each robot's own `ScaraModel` at random states: the
+    default robot and random ones at random set-points, exact and linearised."""
+    from models.scara import PARAMETRIC, dynamic_parameters
+
+    rng = np.random.default_rng(7)
+    robots = [robot] + [robot.replace(**_random_params(rng),
+                                      theta0=tuple(rng.uniform(-2.5, 2.5, 3)))
+                        for _ in range(3)]
+    for r in robots:
+        model, m = ScaraModel(r), dynamic_parameters(r)
+        for _ in range(5):
+            x = np.r_[rng.normal(0, 0.3, 3), rng.normal(0, 3.0, 3)]   # large: not a linearisation
+            xdot, w = rng.normal(0, 10.0, 6), rng.normal(0, 20.0, 3)
+            for exact, param in ((model.implicit, PARAMETRIC["implicit"]),
+                                 (model.implicit_linear, PARAMETRIC["implicit_linear"])):
+                want = np.array(exact(x, xdot, w)).ravel()
+                got = np.array(param(x, xdot, w, m)).ravel()
+                np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+        # and the reduction itself, against the paper's M(θ) (Appendix A) at random angles
+        A, B = (np.zeros((3, 3)) for _ in range(2))
+        A[np.triu_indices(3)], B[np.triu_indices(3)] = m[0:6], m[6:12]
+        A, B = A + np.triu(A, 1).T, B + np.triu(B, 1).T
+        for t2 in rng.uniform(-np.pi, np.pi, 5):
+            paper = paper_m(np.array([0.3, t2, -0.2]), {n: getattr(r, n) for n in INERTIAL})
+            np.testing.assert_allclose(A + B * np.cos(t2), paper, rtol=1e-12, atol=1e-14)

@@ -104,8 +104,8 @@ def test_hole_parameters_set_the_configuration():
     assert (x, y) == (pytest.approx(0.4), pytest.approx(0.35)) and robot.theta0[1] < 0
 
 
-def _point(chamfer: float, mu: float):
-    task, robot = point_inputs({"chamfer_deg": chamfer, "mu": mu}, None, None)
+def _point(chamfer: float, mu: float, **robot_and_hole):
+    task, robot = point_inputs({"chamfer_deg": chamfer, "mu": mu, **robot_and_hole}, None, None)
     model = ScaraModel(robot)
     cases = build_cases(task)
     return model, cases, plan_baseline(model, cases)
@@ -140,9 +140,33 @@ def test_a_reused_nlp_solves_another_point_as_a_fresh_build_does():
     assert started.solution.success
     assert started.T_nlp == pytest.approx(fresh.T_nlp, rel=1e-6)
 
-    other = ScaraModel(model_b.robot.replace(I2=0.08))
-    with pytest.raises(ValueError, match="another robot"):
-        reused.retarget(other, cases_b, b_b.H, b_b.reference.crossing)
+    compliant = ScaraModel(model_b.robot.replace(gripper_compliance=1e-6))
+    with pytest.raises(ValueError, match="kind of gripper"):
+        reused.retarget(compliant, cases_b, b_b.H, b_b.reference.crossing)
+
+
+@pytest.mark.parametrize("nonlinear", [False, True])
+def test_a_reused_nlp_solves_another_robot_as_a_fresh_build_does(nonlinear):
+    """The robot's numbers are NLP parameters too: built for the IBM 7545 and retargeted to
+    a heavier link 2, a stiffer first joint and another hole position (another θ0), it
+    takes the same iterations to the same T as a problem built for that robot."""
+    model_a, cases_a, b_a = _point(45.0, 0.0)
+    model_b, cases_b, b_b = _point(45.0, 0.0, **{"robot.I2": 0.06, "robot.k1": 2.5e4,
+                                                 "hole.x_m": -0.08, "hole.y_m": 0.23})
+    assert b_b.reference.crossing != pytest.approx(b_a.reference.crossing, rel=1e-3)
+
+    def planner(model, cases, b):
+        return MinTimePlanner(model, cases, b.H, b.reference.crossing, N=30,
+                              linear=not nonlinear)
+
+    fresh = planner(model_b, cases_b, b_b).plan(b_b)
+    reused = planner(model_a, cases_a, b_a)
+    reused.plan(b_a)
+    reused.retarget(model_b, cases_b, b_b.H, b_b.reference.crossing)
+    again = reused.plan(b_b)
+    assert fresh.solution.success and again.solution.success
+    assert again.T_nlp == pytest.approx(fresh.T_nlp, rel=1e-9)
+    assert again.solution.iterations == fresh.solution.iterations
 
 
 def test_serpentine_walk_visits_every_point_once_each_next_to_the_last():
