@@ -11,7 +11,8 @@ minimum is the allowable insertion. The transcription imposes, on a grid t_k = k
                       the nodes), F = 0 at the collocation points, x_0 given, w_k within
                       its bounds (piecewise constant)
     crossing rule     z_k ≤ b(x_k) at the nodes before the case's crossing node κ, and at
-                      κ: h ≤ b(x_κ), z_κ ≥ h (the case is in the hole, SPEC §5)
+                      κ: h ≤ b(x_κ), z_κ ≥ h (the case is in the hole, SPEC §5); 0/1 masks
+                      select the rows per node
     objective         min T
 
 Why implicit collocation: the robot's explicit ẋ contains M(θ)⁻¹, and an explicit
@@ -172,6 +173,33 @@ def collocation_residual(implicit: ca.Function, degree: int) -> ca.Function:
                        ["xk", "inner", "xnext", "w", "h", "r", "S", "R"], ["residual"])
 
 
+def crossing_rows(case: CollocatedCase) -> ca.Function:
+    """The crossing rule at one node, scaled by H: (X, S, Z, before, at, h/H, H[, p][, w_left,
+    w_right]) -> rows ≤ 0: before·(Z − b(x)/H) (not yet crossed: under every branch) and
+    at·(h/H − b(x)/H), at·(h/H − Z) (the crossing node: in the hole). The 0/1 masks select
+    the rows per node, so every row depends on one node only: a mask-weighted sum over the
+    nodes would be a dense row, and the constraint Jacobian three times dearer (N = 50)."""
+    n_x = case.implicit.size1_in(0)
+    X, S = ca.SX.sym("X", n_x), ca.SX.sym("S", n_x)
+    Z, before, at, hs, zs = (ca.SX.sym(n) for n in ("Z", "before", "at", "hs", "zs"))
+    inputs = [X, S, Z, before, at, hs, zs]
+    extra = []
+    if case.parameters.size:
+        extra.append(ca.SX.sym("p", case.parameters.size))
+        inputs.append(extra[0])
+    x = S * X
+    if case.branches_take_load:
+        n_w = case.implicit.size1_in(2)
+        w_left, w_right = ca.SX.sym("w_left", n_w), ca.SX.sym("w_right", n_w)
+        inputs += [w_left, w_right]
+        b = ca.vertcat(case.branches(x, w_left, *extra), case.branches(x, w_right, *extra))
+    else:
+        b = case.branches(x, *extra)
+    b = b / zs
+    rows = ca.vertcat(before * (Z - b), at * (hs - b), at * (hs - Z))
+    return ca.Function("crossing_rows", inputs, [rows])
+
+
 class MinTimeTranscription:
     """The NLP, built once; `solve` takes a guess, crossing nodes and z-axis limits."""
 
@@ -248,23 +276,15 @@ class MinTimeTranscription:
             opti.subject_to(ca.vec(R) == 0)
             opti.subject_to(opti.bounded(ca.repmat(w_lo, 1, N), Ws, ca.repmat(w_hi, 1, N)))
 
-            x = ca.repmat(x_scale, 1, N + 1) * Xs
-            mapped = c.branches.map(N + 1)
-            extra = [ca.repmat(p, 1, N + 1)] if c.parameters.size else []
+            before, at = opti.parameter(1, N + 1), opti.parameter(1, N + 1)
+            rows = crossing_rows(c).map(N + 1)
+            args = [Xs, x_scale, Z.T, before, at, depth / z_s, z_s]
+            if c.parameters.size:
+                args.append(p)
             if c.branches_take_load:
                 # at a node the load jumps: the pieces must hold under the load on either side
-                before = ca.horzcat(w_phys[:, 0], w_phys)
-                after = ca.horzcat(w_phys, w_phys[:, N - 1])
-                b = ca.vertcat(mapped(x, before, *extra), mapped(x, after, *extra)) / z_s
-            else:
-                b = mapped(x, *extra) / z_s      # (n_branches, N+1), scaled by H
-            before, at = opti.parameter(1, N + 1), opti.parameter(1, N + 1)
-            zrow = ca.repmat(Z.T, b.shape[0], 1)
-            hs = depth / z_s
-            opti.subject_to(ca.vec(ca.repmat(before, b.shape[0], 1) * (zrow - b)) <= 0)
-            # at the crossing node (selected by the mask: one row per branch, not per node)
-            opti.subject_to(hs - b @ at.T <= 0)
-            opti.subject_to(hs - at @ Z <= 0)
+                args += [ca.horzcat(w_phys[:, 0], w_phys), ca.horzcat(w_phys, w_phys[:, N - 1])]
+            opti.subject_to(ca.vec(rows(*args)) <= 0)
             self.X.append(Xs)
             self.Xi.append(Xi)
             self.W.append(Ws)
