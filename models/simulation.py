@@ -132,8 +132,18 @@ class Response:
     def state_at(self, t: float) -> np.ndarray:
         """The state at any time in the span: the cubic Hermite interpolant of the samples
         and their rates within the run of constant load that holds t."""
-        j = int(np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.t) - 2))
-        return self._dense_piece(j)(t)
+        return self.states_at(np.array([t]))[0]
+
+    def states_at(self, t: np.ndarray) -> np.ndarray:
+        """`state_at` at many times, (len(t), n_x)."""
+        t = np.asarray(t, float)
+        j = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.t) - 2)
+        runs = np.searchsorted(self._run_starts(), j, side="right") - 1
+        out = np.empty((len(t), self.x.shape[1]))
+        for k in np.unique(runs):
+            pick = runs == k
+            out[pick] = self._dense_piece(int(self._run_starts()[k]))(t[pick])
+        return out
 
     def _dense_piece(self, j: int) -> CubicHermiteSpline:
         """The interpolant of the constant-load run holding interval j, built on first use
@@ -170,14 +180,19 @@ def simulator_for(model: ScaraModel, linear: bool = False) -> Simulator:
     return cache[linear]
 
 
-def bisect_switch(reached, a: float, b: float) -> float:
-    """The switch of a predicate false at a and true at b, to ROOT_XTOL; returns a time at
-    which it holds. Bisection, not Brent: the allowable insertion is capped at the depth, so
-    g − h is flat zero past a crossing and a sign-change method would stop at the bracket end."""
+def bisect_switch(reached, a: float, b: float, points: int = 32) -> float:
+    """The first switch of a predicate false at a and true at b, to ROOT_XTOL; returns a
+    time at which it holds. `reached` takes an array of times and returns an array of
+    bools: each round evaluates it at `points` times inside the bracket and keeps the
+    interval before the first true one (5 rounds from 10 µs to 1e-12 s, instead of 24
+    bisections). Not Brent: the allowable insertion is capped at the depth, so g − h is
+    flat zero past a crossing and a sign-change method would stop at the bracket end."""
     while b - a > ROOT_XTOL:
-        mid = 0.5 * (a + b)
-        if reached(mid):
-            b = mid
+        inside = np.linspace(a, b, points + 2)[1:-1]
+        hit = np.flatnonzero(np.asarray(reached(inside), bool))
+        if hit.size:
+            k = hit[0]
+            a, b = (inside[k - 1] if k > 0 else a), inside[k]
         else:
-            a = mid
+            a = inside[-1]
     return float(b)

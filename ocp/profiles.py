@@ -58,9 +58,13 @@ class CaseResponse:
         j = np.searchsorted(self.t, t)
         if j < len(self.t) and abs(self.t[j] - t) < 1e-15:
             return float(self.g[j])
-        delta = np.array(self.model.deflection(self.response.state_at(t))).ravel()[:3]
-        delta = self.model.peg_deflection(delta, self._load(t))
-        return float(self.case.allowable_insertion(delta)[0])
+        return float(self.g_on(np.array([t]))[0])
+
+    def g_on(self, t: np.ndarray) -> np.ndarray:
+        """g at many times between samples (the dense output's states)."""
+        x = self.response.states_at(t)
+        delta = (self.model.J0 @ x[:, :3].T).T
+        return self.case.allowable_insertion(self.model.peg_deflection(delta, self._load(t)))
 
     def first_reach(self, level: float, t_from: float = 0.0) -> float | None:
         """The first t ≥ t_from with g(t) ≥ level (g there is ≥ level, not just close)."""
@@ -70,7 +74,7 @@ class CaseResponse:
         if later.size == 0:
             return None
         j = later[0]
-        return bisect_switch(lambda s: self.g_at(s) >= level, max(self.t[j - 1], t_from), self.t[j])
+        return bisect_switch(lambda s: self.g_on(s) >= level, max(self.t[j - 1], t_from), self.t[j])
 
     def last_below(self, level: float, t_until: float) -> float:
         """sup{s < t_until : g(s) < level}: how long this case holds z below `level`."""
@@ -80,7 +84,7 @@ class CaseResponse:
         if below.size == 0:   # g ≥ level from t = 0 on (a compliant gripper's instant give)
             return float(self.t[0])
         j = below[-1]
-        return bisect_switch(lambda s: self.g_at(s) >= level, self.t[j], min(self.t[j + 1], t_until))
+        return bisect_switch(lambda s: self.g_on(s) >= level, self.t[j], min(self.t[j + 1], t_until))
 
     def overshoot(self, t_until: float) -> dict[str, float]:
         """Largest travel past alignment, s_j Δ_j − d_j ≥ 0, per misaligned direction, t ≤ τ_i."""
@@ -188,6 +192,11 @@ def min_curve(responses: list[CaseResponse], H: float, max_iter: int = 100) -> M
         if not changed:
             break
     T = max(rj.last_below(H, tj) for rj, tj in zip(responses, tau))
+    # times within the root tolerance of each other are one event (the later): a sample
+    # grid would otherwise get an interval of 1e-13 s between them
+    events = [*tau, T]
+    tau = [max(s for s in events if abs(s - t) <= ROOT_XTOL) for t in tau]
+    T = max(s for s in events if abs(s - T) <= ROOT_XTOL)
     return MinCurve(crossings=tau, T=max(T, max(tau)), H=H)
 
 

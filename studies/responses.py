@@ -38,8 +38,8 @@ def claims(model: ScaraModel, r: Response, w: np.ndarray, reach: float = 5e-5) -
         k = np.flatnonzero(d >= reach)
         if not k.size:
             return float("nan")
-        def hit(s: float) -> bool:
-            return float((model.J0 @ r.state_at(s)[:3])[j]) >= reach
+        def hit(s: np.ndarray) -> np.ndarray:
+            return (r.states_at(s)[:, :3] @ model.J0.T)[:, j] >= reach
         return bisect_switch(hit, r.t[k[0] - 1], r.t[k[0]])
 
     tx, ty = time_to(0), time_to(1)
