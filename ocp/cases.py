@@ -62,8 +62,8 @@ class Case:
     def allowable_insertion(self, delta: np.ndarray) -> np.ndarray:
         """g_i for deflections Δ of shape (n, 3) or (3,) (Eq. 4 generalised)."""
         delta = np.atleast_2d(delta)
-        f = allowable_function(self.structure).map(delta.shape[0])
-        return np.array(f(delta.T, self.parameters)).ravel()
+        # a Function called on n columns evaluates them all (no map to build per call)
+        return np.array(allowable_function(self.structure)(delta.T, self.parameters)).ravel()
 
     def branches(self, delta: ca.SX | ca.MX) -> ca.SX | ca.MX:
         return branch_function(self.structure)(delta, self.parameters)

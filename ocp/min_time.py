@@ -87,7 +87,8 @@ class MinTimePlanner:
 
     def __init__(self, model: ScaraModel, cases: list[Case], H: float, T_ref: float,
                  N: int = 100, degree: int = 2, linear: bool = False,
-                 options: dict | None = None, warm_start: bool = False):
+                 options: dict | None = None, warm_start: bool = False,
+                 expand_derivatives: bool = False):
         start = time.perf_counter()
         self.model, self.cases, self.N, self.linear = model, cases, N, linear
         self.collocated = collocated_cases(model, cases, linear)
@@ -97,7 +98,8 @@ class MinTimePlanner:
         partner = None if linear else MinTimeTranscription(
             collocated_cases(model, cases, linear=True), H, T_ref, N, degree, options)
         self.nlp = MinTimeTranscription(self.collocated, H, T_ref, N, degree, options,
-                                        hessian_from=partner, warm_start=warm_start)
+                                        hessian_from=partner, warm_start=warm_start,
+                                        expand_derivatives=expand_derivatives)
         self.H, self.degree = H, degree
         self.build_s = time.perf_counter() - start
 

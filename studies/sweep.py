@@ -182,7 +182,7 @@ class PointSolver:
         planner = self.planners.get(key)
         if planner is None:
             planner = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=self.N,
-                                     warm_start=self.warm_start)
+                                     warm_start=self.warm_start, expand_derivatives=True)
             self.planners[key] = planner
             return planner, key, True
         planner.retarget(model, cases, b.H, b.reference.crossing)

@@ -169,6 +169,21 @@ def test_a_reused_nlp_solves_another_robot_as_a_fresh_build_does(nonlinear):
     assert again.solution.iterations == fresh.solution.iterations
 
 
+def test_expanded_derivatives_give_the_same_solve():
+    """The sweep's planners evaluate the constraint Jacobian and the Hessian as expanded SX
+    graphs: the same values as the MX ones, so the same iterations to the same T."""
+    model, cases, b = _point(40.0, 0.1)
+
+    def solve(expand):
+        return MinTimePlanner(model, cases, b.H, b.reference.crossing, N=30,
+                              expand_derivatives=expand).plan(b)
+
+    mx, sx = solve(False), solve(True)
+    assert mx.solution.success and sx.solution.success
+    assert sx.T_nlp == pytest.approx(mx.T_nlp, rel=1e-9)
+    assert abs(sx.solution.iterations - mx.solution.iterations) <= 1
+
+
 def test_serpentine_walk_visits_every_point_once_each_next_to_the_last():
     pts = grid({"a": [1, 2, 3], "b": [4, 5], "c": [6, 7, 8]})
     order = walk_order(pts)
