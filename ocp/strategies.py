@@ -126,20 +126,47 @@ def edge_of_safety(peak: Callable[[float], float], start: float, rtol: float, wh
     return safe_side(peak, root, lo, 1.0 - 2 * rtol)
 
 
+def stepper_peak(stepper, s: Strategy) -> float:
+    """The largest load ratio of a strategy by the compiled fixed-step simulator."""
+    return float(stepper.peaks(lambda t: np.interp(t, s.t, s.z), s.t[-1], SETTLE).max())
+
+
+def verified_edge(strategy: Callable[[float], Strategy], v: float, exact: Callable[[Strategy],
+                  float], step: float, tries: int = 5) -> float:
+    """A speed found with the fast simulator, stepped down (× `step`) until the exact one
+    finds it safe (InfeasibleError if it never does within `tries`)."""
+    for _ in range(tries):
+        if exact(strategy(v)) <= 1.0:
+            return v
+        v *= step
+    raise InfeasibleError(f"the fast simulator's edge of safety is not safe under the exact "
+                          f"contact down to {v * 1e3:.4g} mm/s")
+
+
 def largest_safe_speed(model: ScaraModel, cases: list[Case], law: ContactLaw, H: float,
                        height: float, a_max: float, start: float = 1e-4,
-                       rtol: float = 1e-2) -> Strategy:
+                       rtol: float = 1e-2, stepper=None,
+                       verify: Callable[[Strategy], np.ndarray] | None = None) -> Strategy:
     """The constant-speed insertion at the largest speed below which every speed keeps every
     case's contact load within the allowable: speeds ×1.5 from `start` until one is unsafe,
     then Brent's method on the bracket. (A straight line needs few samples: 20, so that the
-    simulation restarts rarely; the loads are still read every REPORT_DT.)"""
+    simulation restarts rarely; the loads are still read every REPORT_DT.) With a
+    `stepper` (`models.contact_stepper.ContactStepper`) the search runs on it and only its
+    answer on the exact simulation, stepped down until safe there. `verify`: per case, the
+    exact peak ratios of a strategy (default `strategy_peak`; a caller's cache)."""
     def strategy(v: float) -> Strategy:
         return constant_speed_strategy(v, H, height, a_max, H / v / 20)
 
-    def peak(v: float) -> float:
-        return float(strategy_peak(model, cases, law, strategy(v)).max())
+    def exact(s: Strategy) -> float:
+        return float((verify or (lambda s: strategy_peak(model, cases, law, s)))(s).max())
 
-    return strategy(edge_of_safety(peak, start, rtol, "at constant speed"))
+    def peak(v: float) -> float:
+        return stepper_peak(stepper, strategy(v)) if stepper else exact(strategy(v))
+
+    v = edge_of_safety(peak, start, rtol, "at constant speed")
+    if stepper is not None:
+        v = verified_edge(strategy, v, exact, 1.0 - 2 * rtol)
+    return strategy(v)
 
 
 def speed_capped(profile: SampledProfile, v_cap: float, a_max: float, H: float,
@@ -160,18 +187,25 @@ def speed_capped(profile: SampledProfile, v_cap: float, a_max: float, H: float,
 
 def largest_safe_cap(model: ScaraModel, cases: list[Case], law: ContactLaw,
                      profile: SampledProfile, H: float, height: float, v_max: float,
-                     a_max: float, start: float = 1e-4, rtol: float = 1e-2
+                     a_max: float, start: float = 1e-4, rtol: float = 1e-2, stepper=None,
+                     verify: Callable[[Strategy], np.ndarray] | None = None
                      ) -> tuple[Strategy, float]:
     """The paper's strategy made safe under the compliant contact: full-speed approach,
     stop at first contact, and the crossing profile with its speed capped at the largest
     value (×1.5 steps from `start`, then Brent's method) below which every case stays within
-    its allowable load; and that cap, m/s."""
+    its allowable load; and that cap, m/s. `stepper`, `verify`: as for
+    `largest_safe_speed`."""
     def strategy(v: float) -> Strategy:
         return stop_and_cross_strategy(speed_capped(profile, v, a_max, H), height, v_max,
                                        a_max)
 
+    def exact(s: Strategy) -> float:
+        return float((verify or (lambda s: strategy_peak(model, cases, law, s)))(s).max())
+
     def peak(v: float) -> float:
-        return float(strategy_peak(model, cases, law, strategy(v)).max())
+        return stepper_peak(stepper, strategy(v)) if stepper else exact(strategy(v))
 
     v = edge_of_safety(peak, start, rtol, f"with {profile.name} capped")
+    if stepper is not None:
+        v = verified_edge(strategy, v, exact, 1.0 - 2 * rtol)
     return strategy(v), v

@@ -37,6 +37,8 @@ from ocp.validation import ContactValidation, LoadLimits, validate_in_contact
 from ocp.verification import Verification, verify
 from studies._cli import Progress, common_arguments, run, staged_output
 from studies.cases import plot_allowable, task_arguments
+from studies.cycle import compare_strategies, public, write_cycle_outputs
+from studies.cycle import print_table as print_cycle_table
 
 
 def arguments(argv: list[str] | None) -> argparse.Namespace:
@@ -49,7 +51,14 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
                         help="robot model inside the optimiser (default nonlinear; linearised "
                              "solves 1.7x faster, T* within 5e-6; profiles are always built and "
                              "verified with the nonlinear model)")
+    parser.add_argument("--start-height", type=float, default=None,
+                        help="also plan the whole cycle from this height above first contact, "
+                             "m: the strategies under the compliant contact side by side, as "
+                             "python -m studies.cycle (about 45 s more), in summary.yaml's "
+                             "`cycle` section")
     args = parser.parse_args(argv)
+    if args.start_height is not None and not args.start_height > 0.0:
+        raise InputError(f"--start-height: must be positive, got {args.start_height:g}")
     if args.N < 5:
         raise InputError(f"-N: at least 5 intervals, got {args.N}")
     if args.dt_us <= 0:
@@ -251,8 +260,14 @@ def main(argv: list[str] | None = None) -> int:
     profiles = [b.min_curve, b.constant_speed, r.profile]
     if b.reference is not b.min_curve:
         profiles.insert(1, b.reference)
+    cycle = None
+    if args.start_height is not None:
+        cycle = compare_strategies(model, cases, contact_law(task), args.start_height, b, r, say)
     with staged_output(args.out) as out:
         data = summary(task, robot_path, cases, b, r, checks, contact, args.N, args.dynamics)
+        if cycle is not None:
+            data["cycle"] = public(cycle)
+            write_cycle_outputs(out, cycle)
         (out / "summary.yaml").write_text(yaml.safe_dump(data, sort_keys=False,
                                                          allow_unicode=True))
         write_profiles(out / "profiles.csv", profiles)
@@ -262,6 +277,8 @@ def main(argv: list[str] | None = None) -> int:
                        title="Allowable insertion of every case and the profiles")
         plot_loads(out / "fig_optimal_loads.png", cases, r.profile)
     if not args.quiet:
+        if cycle is not None:
+            print_cycle_table(cycle)
         print_table(cases, b, r, checks, contact, args.N, args.dynamics, args.out,
                     time.perf_counter() - start)
     return 0
