@@ -4,8 +4,13 @@ case, against its start strategy and against an independent forward simulation."
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
+import yaml
+from conftest import ROOT
 from test_cycle import guess_at_rest
 
 from models.contact import ContactLaw, contact_law, simulate_contact
@@ -104,3 +109,52 @@ def test_single_case_shooting_is_bounded_by_the_collocation_optimum(model, robot
                           robot.a_max, start=start, stepper=stepper)
     assert opt.strategy.crossing_s >= sol.contact_s * (1 - 0.02)
     assert opt.strategy.crossing_s <= 1.25 * sol.contact_s
+
+
+def test_cycle_study_compares_the_strategies(tmp_path):
+    """`python -m studies.cycle` on the default task: the contact optimum is safe and no
+    slower than any safe strategy it is compared with; the strategies it calls safe pass the
+    verification within 1 %, the rigid plans are flagged as overloading."""
+    out = tmp_path / "cycle"
+    p = subprocess.run([sys.executable, "-m", "studies.cycle", "--out", str(out)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    data = yaml.safe_load((out / "summary.yaml").read_text())
+    rows = {r["kind"]: r for r in data["strategies"]}
+    optimum = rows["contact optimum"]
+    assert optimum["safe"] and optimum["worst_peak_ratio"] <= 1.01
+    for r in data["strategies"]:
+        assert r["safe"] == (r["worst_peak_ratio"] <= 1.01)
+        if r["safe"]:
+            assert optimum["cycle_s"] <= r["cycle_s"]
+    assert not rows["paper"]["safe"] and not rows["rigid optimum"]["safe"]
+    assert data["saving_vs_paper_made_safe"] == pytest.approx(
+        1 - optimum["cycle_s"] / rows["paper, safe"]["cycle_s"])
+    for name in ("strategies.csv", "cycle_profiles.csv", "fig_cycle_profiles.png",
+                 "fig_cycle_loads.png"):
+        assert (out / name).exists()
+
+
+def test_min_time_with_a_start_height_adds_the_cycle(tmp_path):
+    """The main command with --start-height: its summary gains the cycle section (two cases,
+    to keep it short); a start height that is not positive is refused in one line."""
+    task = tmp_path / "task.yaml"
+    task.write_text(yaml.safe_dump({"cases": {"a": {"label": "dx only", "dx": 1, "dy": 0,
+                                                    "dtheta": 0},
+                                              "d": {"label": "dy > dx", "dx": "rho", "dy": 1,
+                                                    "dtheta": 0}}}))
+    out = tmp_path / "mt"
+    p = subprocess.run([sys.executable, "-m", "studies.min_time", "--task", str(task),
+                        "--start-height", "0.01", "--out", str(out)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    data = yaml.safe_load((out / "summary.yaml").read_text())
+    assert data["cycle"]["assumptions"]["start_height_m"] == 0.01
+    kinds = [r["kind"] for r in data["cycle"]["strategies"]]
+    assert kinds[-1] == "contact optimum" and data["cycle"]["strategies"][-1]["safe"]
+    assert (out / "strategies.csv").exists()
+    bad = subprocess.run([sys.executable, "-m", "studies.min_time", "--start-height", "-1",
+                          "--out", str(tmp_path / "bad")], cwd=ROOT, capture_output=True,
+                         text=True, timeout=60)
+    assert bad.returncode == 2 and "--start-height" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1 and not (tmp_path / "bad").exists()
