@@ -148,11 +148,11 @@ class CycleShooting:
                                                        self.a_max)),
                         crossing_s=T)
 
-    def descend(self, x0: np.ndarray, maxiter: int = 300, rhobeg: float = 0.3
-                ) -> np.ndarray | None:
+    def descend(self, x0: np.ndarray, maxiter: int = 300, rhobeg: float = 0.3,
+                stages: tuple[int, ...] = STAGES) -> np.ndarray | None:
         """Staged COBYLA from x0: the best feasible point met, or None."""
         best, x = None, x0
-        for knots in STAGES:
+        for knots in stages:
             phi, T = self.unpack(x)
             x = np.r_[increments(phi, knots), np.log(T)]
             seen = set(self.cache)

@@ -158,3 +158,23 @@ def test_min_time_with_a_start_height_adds_the_cycle(tmp_path):
                          text=True, timeout=60)
     assert bad.returncode == 2 and "--start-height" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1 and not (tmp_path / "bad").exists()
+
+
+def test_single_case_optimiser_matches_brute_force(model, robot, task, law):
+    """Case a alone, the two-parameter family (K = 2: one shape ratio and T): COBYLA's
+    cycle is no longer than the best of a 25 × 41 grid over the family (the same in-loop
+    simulation and constraints), and its crossing no shorter than one grid step of T below
+    the grid's (the grid's best is within a cell of the family's optimum)."""
+    from ocp.contact_optimum import CycleShooting, increments
+
+    case = build_cases(task)[0]
+    problem = CycleShooting(ContactStepper(model, [case], law), case.depth,
+                            task.approach_height, robot.v_max, robot.a_max)
+    durations = np.geomspace(4e-3, 40e-3, 41)
+    grid = [np.array([0.0, r, np.log(T)]) for r in np.linspace(-3.0, 3.0, 25) for T in durations]
+    brute = min((x for x in grid if problem.feasible(x)), key=problem.cycle)
+    found = problem.descend(np.r_[increments(smoothstep, 2), np.log(20e-3)], stages=(2,))
+    assert found is not None and problem.feasible(found)
+    assert problem.cycle(found) <= problem.cycle(brute) + 1e-12
+    step = durations[1] / durations[0]
+    assert np.exp(found[-1]) >= np.exp(brute[-1]) / step
