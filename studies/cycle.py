@@ -170,6 +170,7 @@ def plot_profiles(path: Path, strategies: list[Strategy]) -> None:
     ax_v.set_xlabel("time from first contact [ms] (log above 1 ms)")
     ax_v.set_xscale("symlog", linthresh=1.0)
     ax_v.set_yscale("symlog", linthresh=0.1)
+    ax_v.set_xlim(left=0.0)
     ax_z.set_title("Insertion through the chamfer, from first contact")
     ax_z.legend(fontsize=7)
     for ax in (ax_z, ax_v):
@@ -192,6 +193,7 @@ def plot_loads(path: Path, runs: list[tuple[Strategy, list[ContactResponse]]]) -
             ax.plot(r.t[keep] * 1e3, r.load_ratio[keep].max(axis=1), lw=0.8, label=s.name)
         ax.axhline(1.0, color="k", ls="--", lw=0.8)
         ax.set_xscale("symlog", linthresh=1.0)
+        ax.set_xlim(left=0.0)
         ax.set_title(f"case {runs[0][1][i].case.name}", fontsize=9)
         ax.set_ylim(0.0, 3.0)
         ax.grid(alpha=0.3)
