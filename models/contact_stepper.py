@@ -3,7 +3,8 @@ and the optimiser that need hundreds of evaluations (issue 5).
 
 All cases are one stacked system driven by the commanded insertion z(t): the linearised
 robot (its deflections are µrad), the exact Hunt–Crossley contact of `models.contact`,
-classical RK4 with `steps` steps of dt = (1 + settle) T / steps and z linear within a step.
+classical RK4 with steps of dt = (1 + settle) T / n, n a multiple of `steps` that keeps
+dt ≤ DT_MAX, and z linear within a step.
 Per step and case it returns the load ratio and the deepest penetration at the step's start.
 The whole run is one CasADi Function (`mapaccum` over the steps), JIT-compiled with the
 system's C compiler when there is one (about 1 s), else evaluated by CasADi's virtual
@@ -29,7 +30,9 @@ from models.scara import ScaraModel
 from models.simulation import state_scale
 from ocp.cases import Case
 
-STEPS = 15000   # over 1.5 T: 11 µs for the 114 ms crossings, 1/90 of the wrist mode's period
+STEPS = 15000   # per run of the compiled loop
+DT_MAX = 1.2e-5  # s: the longest step (1/120 of the wrist mode's period); longer profiles take
+                 # several runs of STEPS
 
 
 class ContactStepper:
@@ -67,24 +70,32 @@ class ContactStepper:
                            [X_next, ca.vertcat(*outputs)])
         run = step.mapaccum("contact_run", steps, [0], [0])
         X0, Z, h = ca.MX.sym("X0", 6 * n), ca.MX.sym("Z", 2, steps), ca.MX.sym("dt")
-        _, out = run(X0, Z, h)
+        X_end, out = run(X0, Z, h)
         self.jit = jit and shutil.which("gcc") is not None
         options = ({"jit": True, "compiler": "shell",
                     "jit_options": {"flags": ["-O2"], "verbose": False}} if self.jit else {})
-        self._run = ca.Function("contact_stepper", [X0, Z, h], [out], options)
+        self._run = ca.Function("contact_stepper", [X0, Z, h], [X_end[:, -1], out], options)
         self._n = n
 
     def peaks(self, z: Callable[[np.ndarray], np.ndarray], T: float, settle: float
               ) -> np.ndarray:
         """z(t) for t in [0, T] (held at z(T) after); the robot at rest at t = 0."""
-        dt = (1.0 + settle) * T / self.steps
-        t = np.arange(self.steps + 1) * dt
+        window = (1.0 + settle) * T
+        runs = max(1, int(np.ceil(window / (self.steps * DT_MAX))))
+        n = runs * self.steps
+        dt = window / n
+        t = np.arange(n + 1) * dt
         zs = np.asarray(z(np.minimum(t, T)), float)
-        out = np.array(self._run(np.zeros(6 * self._n), np.vstack([zs[:-1], zs[1:]]), dt))
+        Z = np.vstack([zs[:-1], zs[1:]])
+        x, parts = np.zeros(6 * self._n), []
+        for k in range(runs):
+            x, out = self._run(x, Z[:, k * self.steps:(k + 1) * self.steps], dt)
+            parts.append(np.array(out))
+        out = np.hstack(parts)
         peaks = np.empty(self._n)
         for i, c in enumerate(self.cases):
             ratio, penetration = out[2 * i], out[2 * i + 1]
             crossed = np.flatnonzero((zs[:-1] >= c.depth * (1 - 1e-9)) & (penetration <= 0.0))
-            k = crossed[0] + 1 if crossed.size else self.steps
+            k = crossed[0] + 1 if crossed.size else n
             peaks[i] = ratio[:k].max()
         return peaks

@@ -115,13 +115,19 @@ def safe_side(peak: Callable[[float], float], root: float, fallback: float, step
 
 def edge_of_safety(peak: Callable[[float], float], start: float, rtol: float, what: str
                    ) -> float:
-    """The largest speed below which every speed is safe (peak ≤ 1): ×1.5 steps from a safe
-    `start` until one is unsafe, then Brent's method on that bracket, stepped to its safe side.
-    InfeasibleError if `start` is already unsafe."""
-    if peak(start) > 1.0:
-        raise InfeasibleError(f"even {start * 1e3:g} mm/s overloads a case {what}: the "
+    """The largest speed below which every speed is safe (peak ≤ 1): ×1.5 steps up from
+    `start` until one is unsafe (or down, if `start` is unsafe, until one is safe), then
+    Brent's method on that bracket, stepped to its safe side. InfeasibleError if no speed
+    down to `start` / 1.5^6 is safe."""
+    x = start
+    for _ in range(6):
+        if peak(x) <= 1.0:
+            break
+        x /= 1.5
+    else:
+        raise InfeasibleError(f"even {x * 1e3:.3g} mm/s overloads a case {what}: the "
                               "allowable loads cannot be met")
-    lo, hi = first_unsafe(peak, start, 1.5, 1.0)
+    lo, hi = (x, 1.5 * x) if x < start else first_unsafe(peak, start, 1.5, 1.0)
     root = brentq(lambda v: peak(v) - 1.0, lo, hi, rtol=rtol)
     return safe_side(peak, root, lo, 1.0 - 2 * rtol)
 

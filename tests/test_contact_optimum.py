@@ -178,3 +178,16 @@ def test_single_case_optimiser_matches_brute_force(model, robot, task, law):
     assert problem.cycle(found) <= problem.cycle(brute) + 1e-12
     step = durations[1] / durations[0]
     assert np.exp(found[-1]) >= np.exp(brute[-1]) / step
+
+
+def test_stepper_keeps_its_step_on_long_profiles(model, task, law):
+    """A slow, 400 ms insertion (cases a and f): the stepper runs its compiled loop several
+    times to keep the step at most DT_MAX and agrees with CVODES as on a short one."""
+    from models.contact_stepper import DT_MAX, STEPS
+
+    cases = [c for c in build_cases(task) if c.name in ("a", "f")]
+    s = smooth_strategy(insertion_depth(cases), 0.4, task.approach_height)
+    assert (1 + SETTLE) * 0.4 / STEPS > DT_MAX            # one run would step too coarsely
+    fast = ContactStepper(model, cases, law).peaks(lambda t: np.interp(t, s.t, s.z), 0.4,
+                                                  SETTLE)
+    np.testing.assert_allclose(fast, strategy_peak(model, cases, law, s), atol=0.05)
