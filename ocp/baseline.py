@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from models.scara import ScaraModel
-from models.simulation import LoadHistory
+from models.simulation import LoadHistory, Response
 from ocp.cases import Case, insertion_depth
 from ocp.profiles import (
     CaseResponse,
@@ -71,8 +71,9 @@ def largest_profile(name: str, responses: list[CaseResponse], H: float, dt_expor
                     refine: int, loads: list[LoadHistory], model: ScaraModel, extra: float = 0.0
                     ) -> tuple[SampledProfile, MinCurve, np.ndarray, list[CaseResponse]]:
     """The min-curve of given case responses, sampled for export and made admissible under
-    linear interpolation; returns it with the responses re-simulated on the fine grid (which
-    reaches `extra` past the crossing)."""
+    linear interpolation; returns it with the responses on the fine grid (which reaches
+    `extra` past the crossing): read from their dense output where they reach that far,
+    re-simulated where not."""
     curve = min_curve(responses, H)
     t, fine = export_grid([curve.T, *curve.crossings], dt_export, refine)
     if extra > 0.0:
@@ -80,13 +81,24 @@ def largest_profile(name: str, responses: list[CaseResponse], H: float, dt_expor
     # load breakpoints join the grid (the simulation restarts there), the same for every case
     breaks = np.concatenate([ld.t for ld in loads])
     fine = np.unique(np.r_[fine, breaks[(breaks > fine[0]) & (breaks < fine[-1])]])
-    fine_responses = [respond(model, r.case, ld, fine) for r, ld in zip(responses, loads)]
+    fine_responses = [on_grid(r, ld, fine) if fine[-1] <= r.t[-1]
+                      else respond(model, r.case, ld, fine) for r, ld in zip(responses, loads)]
     z_fine = curve.sample(fine_responses, fine)
     z = z_fine[np.searchsorted(fine, t)]
     g = np.vstack([r.g for r in fine_responses])
     depths = np.array([r.case.depth for r in responses])
     z = make_admissible(t, z, fine, g, depths, [curve.T, *curve.crossings])
     return SampledProfile(name, t, z, curve.T, loads), curve, fine, fine_responses
+
+
+def on_grid(r: CaseResponse, loads: LoadHistory, t: np.ndarray) -> CaseResponse:
+    """A response read on another grid within its span (`Response.states_at`: the cubic
+    Hermite interpolant between its samples, 1e-8 of the wrist mode's amplitude on the
+    10 µs grid) instead of integrated again."""
+    x = r.response.states_at(t)
+    x[0] = r.response.x[0]
+    return CaseResponse(r.case, r.model, Response(t=t, x=x, w=loads.at(t[:-1]),
+                                                  simulator=r.response.simulator))
 
 
 def limits_margin(H: float, v_max: float, a_max: float) -> float:

@@ -37,6 +37,7 @@ class CaseResponse:
     response: Response
     delta: np.ndarray = field(init=False)
     g: np.ndarray = field(init=False)
+    _held: dict = field(init=False, default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         r = self.response
@@ -77,7 +78,14 @@ class CaseResponse:
         return bisect_switch(lambda s: self.g_on(s) >= level, max(self.t[j - 1], t_from), self.t[j])
 
     def last_below(self, level: float, t_until: float) -> float:
-        """sup{s < t_until : g(s) < level}: how long this case holds z below `level`."""
+        """sup{s < t_until : g(s) < level}: how long this case holds z below `level`
+        (remembered: the min-curve's fixed point asks the same question again)."""
+        key = (level, t_until)
+        if key not in self._held:
+            self._held[key] = self._last_below(level, t_until)
+        return self._held[key]
+
+    def _last_below(self, level: float, t_until: float) -> float:
         if self.g_at(t_until) < level:
             return t_until
         below = np.flatnonzero((self.t < t_until) & (self.g < level))
@@ -111,16 +119,25 @@ def step_crossings(model: ScaraModel, cases: list[Case], dt: float,
     deflection the allowable loads produced.
     """
     t_max = 4 * 2 * np.pi / model.natural_frequencies().min()
-    horizon = chunk
-    while True:
+
+    def run(which: list[Case], horizon: float) -> tuple[list[CaseResponse], list]:
         t = np.linspace(0.0, horizon, int(round(horizon / dt)) + 1)
-        responses = [respond(model, c, LoadHistory.step(c.load_step, horizon), t) for c in cases]
-        crossings = [r.first_reach(r.case.depth) for r in responses]
-        if all(c is not None for c in crossings):
-            return responses, crossings
-        if horizon >= t_max:
-            raise InfeasibleError(_never_crosses(responses, crossings, horizon))
+        rs = [respond(model, c, LoadHistory.step(c.load_step, horizon), t) for c in which]
+        return rs, [r.first_reach(r.case.depth) for r in rs]
+
+    responses, crossings = run(cases, chunk)
+    if all(c is not None for c in crossings):
+        return responses, crossings
+    # the cases not crossed yet, once over the longest horizon: infeasible, or the horizon
+    # (doubling from `chunk`) that every case needs, for all cases on one grid
+    late = [c for c, tc in zip(cases, crossings) if tc is None]
+    far, far_crossings = run(late, t_max)
+    if any(tc is None for tc in far_crossings):
+        raise InfeasibleError(_never_crosses(far, far_crossings, t_max))
+    horizon = chunk
+    while horizon < max(far_crossings) and horizon < t_max:
         horizon = min(2 * horizon, t_max)
+    return run(cases, horizon)
 
 
 def _never_crosses(responses: list[CaseResponse], crossings: list, horizon: float) -> str:

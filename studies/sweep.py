@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
+import dataclasses
 import itertools
 import multiprocessing
 import os
@@ -170,9 +171,10 @@ class PointSolver:
     (the neighbour's states are not feasible for another chamfer; the baseline is)."""
 
     def __init__(self, task_path: Path | None = None, robot_path: Path | None = None,
-                 N: int = 100, contact: bool = False, warm_start: bool = True):
+                 N: int = 100, contact: bool = False, warm_start: bool = True,
+                 relax: bool = True):
         self.task_path, self.robot_path, self.N = task_path, robot_path, N
-        self.contact, self.warm_start = contact, warm_start
+        self.contact, self.warm_start, self.relax = contact, warm_start, relax
         self.planners: dict[tuple, MinTimePlanner] = {}
         self.multipliers: dict[tuple, np.ndarray] = {}
 
@@ -188,6 +190,31 @@ class PointSolver:
         planner.retarget(model, cases, b.H, b.reference.crossing)
         return planner, key, False
 
+    def solve(self, model: ScaraModel, cases: list, b) -> tuple:
+        """The point's NLP solved from its baseline: (result, NLP built, multipliers used)."""
+        planner, key, built = self.planner(model, cases, b)
+        warm = self.multipliers.get(key) if self.warm_start else None
+        result = planner.plan(b, multipliers=warm)
+        if result.solution.success:
+            self.multipliers[key] = result.solution.multipliers
+        return result, built, warm
+
+    def relaxation(self, model: ScaraModel, cases: list, b):
+        """The baseline certified by a relaxation, or None. The worst case alone, with the
+        same end z = H, is the point's NLP with the other cases' constraints dropped: its
+        minimum time is a lower bound on the point's. If even it cannot beat the baseline
+        (by more than CERTIFY), neither can the full problem, and the baseline is the
+        answer at an eighth of the solve. Tried only where the baseline crosses at the
+        worst case's own step crossing (no other case holds the insertion back)."""
+        worst = b.worst
+        if (not self.relax or len(cases) < 2
+                or b.reference.crossing > b.step_crossing[worst] * (1 + 1e-9)):
+            return None
+        alone = dataclasses.replace(b, cases=[cases[worst]], responses=[b.responses[worst]],
+                                    step_crossing=[b.step_crossing[worst]], worst=0)
+        result, _, _ = self.solve(model, [cases[worst]], alone)
+        return result if result.certified else None
+
     def __call__(self, point: dict) -> dict:
         """One point: the main command's numbers, or its status and message if it fails."""
         start = time.perf_counter()
@@ -197,11 +224,10 @@ class PointSolver:
             model = ScaraModel(robot)
             cases = build_cases(task)
             b = plan_baseline(model, cases)
-            planner, key, built = self.planner(model, cases, b)
-            warm = self.multipliers.get(key) if self.warm_start else None
-            result = planner.plan(b, multipliers=warm)
-            if result.solution.success:
-                self.multipliers[key] = result.solution.multipliers
+            result, built, warm, relaxed = self.relaxation(model, cases, b), False, None, True
+            if result is None:
+                relaxed = False
+                result, built, warm = self.solve(model, cases, b)
             check = verify(model, cases, result.profile)
             row.update({
                 "T_min_s": b.reference.crossing, "T_opt_s": result.crossing,
@@ -213,6 +239,8 @@ class PointSolver:
                 "iterations": result.solution.iterations,
                 "solve_s": result.solution.solve_s, "nlp_built": built,
                 "warm_started": warm is not None,
+                "certified_by": ("the worst case alone" if relaxed else
+                                 "all cases" if result.certified else ""),
                 "max_violation_m": check.max_violation, "fallback": result.fallback})
             if self.contact:
                 v = validate_in_contact(model, cases, contact_law(task), result.profile)
@@ -253,6 +281,7 @@ def walk_order(points: list[dict]) -> list[int]:
     return [int(np.dot(idx, strides)) for idx in serpentine(shape)]
 
 
+CHUNKS = 4   # contiguous stretches of the walk per worker
 _WORKER: dict = {}
 
 
@@ -274,8 +303,10 @@ def run_sweep(points: list[dict], task_path: Path | None = None, robot_path: Pat
               N: int = 100, contact: bool = False, workers: int | None = None,
               progress: bool = True, warm_start: bool = True) -> list[dict]:
     """All points, in grid order in the result. The serpentine walk over the grid is cut
-    into one contiguous stretch per worker (default: one per core; 1 runs in this
-    process), so that each solve has a solved neighbour before it in its own process."""
+    into CHUNKS contiguous stretches per worker (default: one worker per core; 1 runs in
+    this process), handed out as workers come free: within a stretch each solve has a
+    solved neighbour before it in its own process, and a slow region of the grid (its
+    infeasible points take longest) does not hold up one worker alone."""
     workers = max(1, min(workers or os.cpu_count() or 1, len(points)))
     settings = (task_path, robot_path, N, contact, warm_start)
     order = walk_order(points)
@@ -299,7 +330,7 @@ def run_sweep(points: list[dict], task_path: Path | None = None, robot_path: Pat
             report(i, rows[i]["status"])
         return rows  # type: ignore[return-value]
     chunks = [[(int(i), points[int(i)]) for i in part]
-              for part in np.array_split(np.array(order), workers)]
+              for part in np.array_split(np.array(order), min(len(points), CHUNKS * workers))]
     with multiprocessing.Manager() as manager:
         queue = manager.Queue()
         with ProcessPoolExecutor(max_workers=workers, initializer=_start_worker,

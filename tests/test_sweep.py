@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import subprocess
 import sys
 
@@ -15,7 +16,15 @@ from models.scara import ScaraModel
 from ocp.baseline import plan_baseline
 from ocp.cases import build_cases
 from ocp.min_time import MinTimePlanner
-from studies.sweep import grid, parse_param, parse_values, point_inputs, run_sweep, walk_order
+from studies.sweep import (
+    PointSolver,
+    grid,
+    parse_param,
+    parse_values,
+    point_inputs,
+    run_sweep,
+    walk_order,
+)
 
 
 def test_value_specs():
@@ -196,3 +205,22 @@ def test_serpentine_walk_visits_every_point_once_each_next_to_the_last():
     scattered = [{"a": 1, "b": 4}, {"a": 2, "b": 5}]   # not a full grid: as given
     assert walk_order(scattered) == [0, 1]
     assert walk_order([{"a": 1}, {"b": 2}, {"a": 3}]) == [0, 1, 2]   # different parameters
+
+
+def test_the_worst_case_alone_certifies_as_the_full_problem_does():
+    """The relaxation (the worst case's constraints only, same end z = H) bounds the full
+    NLP's minimum time from below; at 45°, μ = 0 it already reaches the baseline, so the
+    sweep certifies the baseline with it, and the full problem certifies the same answer."""
+    point = {"chamfer_deg": 45.0, "mu": 0.0}
+    relaxed = PointSolver(N=40)(point)
+    full = PointSolver(N=40, relax=False)(point)
+    assert relaxed["certified_by"] == "the worst case alone"
+    assert full["certified_by"] == "all cases"
+    assert relaxed["T_opt_s"] == full["T_opt_s"] == full["T_min_s"]
+    model, cases, b = _point(45.0, 0.0)
+    alone = dataclasses.replace(b, cases=[cases[b.worst]], responses=[b.responses[b.worst]],
+                                step_crossing=[b.step_crossing[b.worst]], worst=0)
+    T_alone = MinTimePlanner(model, [cases[b.worst]], b.H, b.reference.crossing,
+                             N=40).plan(alone).T_nlp
+    T_all = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=40).plan(b).T_nlp
+    assert T_alone <= T_all * (1 + 1e-9)
