@@ -136,10 +136,10 @@ class MinTimePlanner:
         t_inner = self.nlp.collocation_times(T)
         x, x_inner, w = [], [], []
         for c, r in zip(self.cases, baseline.responses):
-            # the step responses, already simulated on the fine grid, read between samples
+            # the step responses, read between their samples by their dense output
             states = r.response
-            x.append(np.column_stack([np.interp(t, states.t, s) for s in states.x.T]))
-            x_inner.append(np.stack([np.interp(t_inner, states.t, s) for s in states.x.T], -1))
+            x.append(states.states_at(t))
+            x_inner.append(states.states_at(t_inner.ravel()).reshape(*t_inner.shape, -1))
             w.append(np.repeat(c.load_step[None, :], self.N, axis=0))
         nodes = [int(np.flatnonzero(z >= c.depth * (1 - 1e-12))[0]) for c in self.cases]
         return Guess(T=T, z=z, v=v, u=u, x=x, x_inner=x_inner, w=w), nodes

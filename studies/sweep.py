@@ -19,7 +19,9 @@ built: a point with the same case structure only changes the NLP's parameter val
 task's chamfer, friction, loads and misalignment sizes, and the robot's inertia, stiffness,
 damping and configuration); only a change of case structure or of gripper kind (rigid or
 compliant) builds a new one. Each solve starts from its own baseline and, unless --cold,
-from the multipliers of the neighbour solved before it.
+from the multipliers of the neighbour solved before it. Before the full problem, the worst
+case alone is solved: a relaxation, whose minimum time bounds the point's from below; if it
+cannot beat the baseline either, the baseline is certified without the full solve.
 
 A point that fails — bad input (a chamfer on which the peg wedges, say), an infeasible
 task, a solver error — is recorded with its status and message and does not stop the sweep.
