@@ -201,21 +201,21 @@ class PointSolver:
             self.multipliers[key] = result.solution.multipliers
         return result, built, warm
 
-    def relaxation(self, model: ScaraModel, cases: list, b):
-        """The baseline certified by a relaxation, or None. The worst case alone, with the
-        same end z = H, is the point's NLP with the other cases' constraints dropped: its
-        minimum time is a lower bound on the point's. If even it cannot beat the baseline
+    def relaxation(self, model: ScaraModel, cases: list, b) -> tuple:
+        """(The baseline certified by a relaxation or None, NLP built, multipliers used).
+        The worst case alone, with the same end z = H, is the point's NLP with the other
+        cases' constraints dropped: its minimum time is a lower bound on the point's. If even it cannot beat the baseline
         (by more than CERTIFY), neither can the full problem, and the baseline is the
         answer at an eighth of the solve. Tried only where the baseline crosses at the
         worst case's own step crossing (no other case holds the insertion back)."""
         worst = b.worst
         if (not self.relax or len(cases) < 2
                 or b.reference.crossing > b.step_crossing[worst] * (1 + 1e-9)):
-            return None
+            return None, False, None
         alone = dataclasses.replace(b, cases=[cases[worst]], responses=[b.responses[worst]],
                                     step_crossing=[b.step_crossing[worst]], worst=0)
-        result, _, _ = self.solve(model, [cases[worst]], alone)
-        return result if result.certified else None
+        result, built, warm = self.solve(model, [cases[worst]], alone)
+        return (result, built, warm) if result.certified else (None, built, None)
 
     def __call__(self, point: dict) -> dict:
         """One point: the main command's numbers, or its status and message if it fails."""
@@ -226,9 +226,9 @@ class PointSolver:
             model = ScaraModel(robot)
             cases = build_cases(task)
             b = plan_baseline(model, cases)
-            result, built, warm, relaxed = self.relaxation(model, cases, b), False, None, True
-            if result is None:
-                relaxed = False
+            result, built, warm = self.relaxation(model, cases, b)
+            relaxed = result is not None
+            if not relaxed:
                 result, built, warm = self.solve(model, cases, b)
             check = verify(model, cases, result.profile)
             row.update({
@@ -283,7 +283,7 @@ def walk_order(points: list[dict]) -> list[int]:
     return [int(np.dot(idx, strides)) for idx in serpentine(shape)]
 
 
-CHUNKS = 4   # contiguous stretches of the walk per worker
+CHUNKS = 10  # contiguous stretches of the walk per worker
 _WORKER: dict = {}
 
 
