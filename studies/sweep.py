@@ -203,11 +203,12 @@ class PointSolver:
 
     def relaxation(self, model: ScaraModel, cases: list, b) -> tuple:
         """(The baseline certified by a relaxation or None, NLP built, multipliers used).
+
         The worst case alone, with the same end z = H, is the point's NLP with the other
-        cases' constraints dropped: its minimum time is a lower bound on the point's. If even it cannot beat the baseline
-        (by more than CERTIFY), neither can the full problem, and the baseline is the
-        answer at an eighth of the solve. Tried only where the baseline crosses at the
-        worst case's own step crossing (no other case holds the insertion back)."""
+        cases' constraints dropped: its minimum time is a lower bound on the point's. If even
+        it cannot beat the baseline (by more than CERTIFY), neither can the full problem, and
+        the baseline is the answer at an eighth of the solve. Tried only where the baseline
+        crosses at the worst case's own step crossing (no other case holds it back)."""
         worst = b.worst
         if (not self.relax or len(cases) < 2
                 or b.reference.crossing > b.step_crossing[worst] * (1 + 1e-9)):
