@@ -120,18 +120,21 @@ def step_crossings(model: ScaraModel, cases: list[Case], dt: float,
     """
     t_max = 4 * 2 * np.pi / model.natural_frequencies().min()
 
-    def run(which: list[Case], horizon: float) -> tuple[list[CaseResponse], list]:
-        t = np.linspace(0.0, horizon, int(round(horizon / dt)) + 1)
+    def run(which: list[Case], horizon: float, step: float = dt
+            ) -> tuple[list[CaseResponse], list]:
+        t = np.linspace(0.0, horizon, int(round(horizon / step)) + 1)
         rs = [respond(model, c, LoadHistory.step(c.load_step, horizon), t) for c in which]
         return rs, [r.first_reach(r.case.depth) for r in rs]
 
     responses, crossings = run(cases, chunk)
     if all(c is not None for c in crossings):
         return responses, crossings
-    # the cases not crossed yet, once over the longest horizon: infeasible, or the horizon
-    # (doubling from `chunk`) that every case needs, for all cases on one grid
+    # the cases not crossed yet, once over the longest horizon and sampled 5x coarser (only
+    # whether and about when they cross is asked; the dense output refines between samples):
+    # infeasible, or the horizon (doubling from `chunk`) every case needs, for all cases on
+    # the export grid
     late = [c for c, tc in zip(cases, crossings) if tc is None]
-    far, far_crossings = run(late, t_max)
+    far, far_crossings = run(late, t_max, 5 * dt)
     if any(tc is None for tc in far_crossings):
         raise InfeasibleError(_never_crosses(far, far_crossings, t_max))
     horizon = chunk
