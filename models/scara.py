@@ -87,6 +87,11 @@ def _upper(M: np.ndarray) -> np.ndarray:
     return M[np.triu_indices(3)]
 
 
+def hand_jacobian_at_rest(m: ca.SX) -> ca.SX:
+    """J0 = J_H(θ0) from the dynamic parameters m (its row-major block)."""
+    return ca.reshape(m[23:32], 3, 3).T
+
+
 def _parametric() -> dict[str, ca.Function]:
     """The implicit dynamics with the robot's numbers m as an input (same equations as
     `ScaraModel.implicit` / `implicit_linear`): cheap per evaluation, since every product
@@ -95,7 +100,7 @@ def _parametric() -> dict[str, ca.Function]:
     m = ca.SX.sym("m", N_DYNAMIC)
     A, B = _symmetric(m[0:6]), _symmetric(m[6:12])
     K, C = ca.diag(m[12:15]), ca.diag(m[15:18])
-    theta0, J0 = m[20:23], ca.reshape(m[23:32], 3, 3).T
+    theta0, J0 = m[20:23], hand_jacobian_at_rest(m)
     kinematic = ca.vertcat(0.0, 0.0, 0.0, m[18], m[19], 0.0, 0.0, 0.0, 0.0, 0.0)
     q, dq = x[:3], x[3:]
     theta = ca.SX.sym("theta", 3)

@@ -7,7 +7,7 @@ checked on a grid `refine` times finer, the grid the verification uses too.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -65,6 +65,12 @@ class Baseline:
 
     def g_fine(self) -> np.ndarray:
         return np.vstack([r.g for r in self.responses])
+
+    def alone(self, i: int) -> Baseline:
+        """This baseline as case i's alone (same H and profiles: what a relaxation starts
+        from)."""
+        return replace(self, cases=[self.cases[i]], responses=[self.responses[i]],
+                       step_crossing=[self.step_crossing[i]], worst=0)
 
 
 def largest_profile(name: str, responses: list[CaseResponse], H: float, dt_export: float,

@@ -15,7 +15,7 @@ import casadi as ca
 import numpy as np
 
 from models.errors import InfeasibleError
-from models.scara import N_DYNAMIC, PARAMETRIC, ScaraModel, dynamic_parameters
+from models.scara import N_DYNAMIC, PARAMETRIC, ScaraModel, dynamic_parameters, hand_jacobian_at_rest
 from models.simulation import LoadHistory, state_scale
 from ocp.baseline import Baseline, SampledProfile, largest_profile, limit, limits_margin
 from ocp.cases import Case
@@ -42,7 +42,7 @@ def collocated_cases(model: ScaraModel, cases: list[Case], linear: bool = False
     r_values = dynamic_parameters(model.robot)
     x = ca.SX.sym("x", 6)
     r = ca.SX.sym("m", N_DYNAMIC)
-    delta = ca.reshape(r[23:32], 3, 3).T @ x[:3]     # J0 q
+    delta = hand_jacobian_at_rest(r) @ x[:3]
     x_scale = state_scale(model)
     # residual scales: joint rates for the kinematic rows, spring torques for the dynamic ones
     residual_scale = np.r_[x_scale[3:], np.diag(model.K) * x_scale[:3]]

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-from models.contact import ContactLaw, simulate_contact
+from models.contact import ContactLaw, ContactResponse, simulate_contact
 from models.errors import InfeasibleError, InputError
 from models.scara import ScaraModel
 from ocp.baseline import SampledProfile
@@ -75,16 +75,22 @@ def stop_and_cross_strategy(profile: SampledProfile, height: float, v_max: float
                     crossing_s=profile.crossing)
 
 
-def strategy_peak(model: ScaraModel, cases: list[Case], law: ContactLaw, s: Strategy,
-                  report_dt: float = REPORT_DT) -> np.ndarray:
-    """Per case, the peak contact load / allowable of a strategy's contact profile (the
-    robot at rest at first contact, z held at H for half the crossing time afterwards),
-    read every `report_dt` at most."""
+def strategy_responses(model: ScaraModel, cases: list[Case], law: ContactLaw, s: Strategy,
+                       report_dt: float = REPORT_DT) -> list[ContactResponse]:
+    """Every case under a strategy's contact profile, the exact contact (the robot at rest
+    at first contact, z held at H for half the crossing time afterwards), read every
+    `report_dt` at most."""
     T = s.t[-1]
     refine = max(10, int(np.ceil(np.max(np.diff(s.t)) / report_dt)))
-    responses = simulate_contact(model, cases, law, s.t, s.z, refine=refine,
-                                 settle=SETTLE * T, assess=SETTLE * T)
-    return np.array([r.peak_ratio for r in responses])
+    return simulate_contact(model, cases, law, s.t, s.z, refine=refine, settle=SETTLE * T,
+                            assess=SETTLE * T)
+
+
+def strategy_peak(model: ScaraModel, cases: list[Case], law: ContactLaw, s: Strategy,
+                  report_dt: float = REPORT_DT) -> np.ndarray:
+    """Per case, the peak contact load / allowable of `strategy_responses`."""
+    return np.array([r.peak_ratio for r in strategy_responses(model, cases, law, s,
+                                                                report_dt)])
 
 
 def first_unsafe(peak: Callable[[float], float], start: float, factor: float,
@@ -149,6 +155,24 @@ def verified_edge(strategy: Callable[[float], Strategy], v: float, exact: Callab
                           f"contact down to {v * 1e3:.4g} mm/s")
 
 
+def largest_safe(strategy: Callable[[float], Strategy], model: ScaraModel, cases: list[Case],
+                 law: ContactLaw, start: float, rtol: float, what: str, stepper=None,
+                 verify: Callable[[Strategy], np.ndarray] | None = None) -> float:
+    """The edge of safety of a family of strategies indexed by a speed (`edge_of_safety`),
+    searched on the exact simulation, or on the `stepper` and then stepped down until the
+    exact simulation (`verify`, default `strategy_peak`) finds it safe."""
+    def exact(s: Strategy) -> float:
+        return float((verify or (lambda s: strategy_peak(model, cases, law, s)))(s).max())
+
+    def peak(v: float) -> float:
+        return stepper_peak(stepper, strategy(v)) if stepper else exact(strategy(v))
+
+    v = edge_of_safety(peak, start, rtol, what)
+    if stepper is not None:
+        v = verified_edge(strategy, v, exact, 1.0 - 2 * rtol)
+    return v
+
+
 def largest_safe_speed(model: ScaraModel, cases: list[Case], law: ContactLaw, H: float,
                        height: float, a_max: float, start: float = 1e-4,
                        rtol: float = 1e-2, stepper=None,
@@ -163,16 +187,8 @@ def largest_safe_speed(model: ScaraModel, cases: list[Case], law: ContactLaw, H:
     def strategy(v: float) -> Strategy:
         return constant_speed_strategy(v, H, height, a_max, H / v / 20)
 
-    def exact(s: Strategy) -> float:
-        return float((verify or (lambda s: strategy_peak(model, cases, law, s)))(s).max())
-
-    def peak(v: float) -> float:
-        return stepper_peak(stepper, strategy(v)) if stepper else exact(strategy(v))
-
-    v = edge_of_safety(peak, start, rtol, "at constant speed")
-    if stepper is not None:
-        v = verified_edge(strategy, v, exact, 1.0 - 2 * rtol)
-    return strategy(v)
+    return strategy(largest_safe(strategy, model, cases, law, start, rtol, "at constant speed",
+                                 stepper, verify))
 
 
 def speed_capped(profile: SampledProfile, v_cap: float, a_max: float, H: float,
@@ -205,13 +221,6 @@ def largest_safe_cap(model: ScaraModel, cases: list[Case], law: ContactLaw,
         return stop_and_cross_strategy(speed_capped(profile, v, a_max, H), height, v_max,
                                        a_max)
 
-    def exact(s: Strategy) -> float:
-        return float((verify or (lambda s: strategy_peak(model, cases, law, s)))(s).max())
-
-    def peak(v: float) -> float:
-        return stepper_peak(stepper, strategy(v)) if stepper else exact(strategy(v))
-
-    v = edge_of_safety(peak, start, rtol, f"with {profile.name} capped")
-    if stepper is not None:
-        v = verified_edge(strategy, v, exact, 1.0 - 2 * rtol)
+    v = largest_safe(strategy, model, cases, law, start, rtol, f"with {profile.name} capped",
+                     stepper, verify)
     return strategy(v), v

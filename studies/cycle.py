@@ -32,7 +32,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import yaml
 
-from models.contact import ContactLaw, ContactResponse, contact_law, simulate_contact
+from models.contact import ContactLaw, ContactResponse, contact_law
 from models.contact_stepper import ContactStepper
 from models.errors import InputError
 from models.robot import DEFAULT_ROBOT, load_robot
@@ -42,11 +42,11 @@ from ocp.cases import Case, build_cases
 from ocp.contact_optimum import contact_optimum
 from ocp.min_time import MinTimePlanner, MinTimeResult
 from ocp.strategies import (
-    REPORT_DT,
     Strategy,
     largest_safe_cap,
     largest_safe_speed,
     stop_and_cross_strategy,
+    strategy_responses,
 )
 from ocp.task import load_task
 from ocp.validation import SETTLE
@@ -77,11 +77,7 @@ class Verifier:
     def responses(self, s: Strategy) -> list[ContactResponse]:
         key = s.t.tobytes() + s.z.tobytes()
         if key not in self.done:
-            T = s.t[-1]
-            refine = max(10, int(np.ceil(np.max(np.diff(s.t)) / REPORT_DT)))
-            self.done[key] = simulate_contact(self.model, self.cases, self.law, s.t, s.z,
-                                              refine=refine, settle=SETTLE * T,
-                                              assess=SETTLE * T)
+            self.done[key] = strategy_responses(self.model, self.cases, self.law, s)
         return self.done[key]
 
     def peaks(self, s: Strategy) -> np.ndarray:

@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
-import dataclasses
 import itertools
 import multiprocessing
 import os
@@ -213,9 +212,7 @@ class PointSolver:
         if (not self.relax or len(cases) < 2
                 or b.reference.crossing > b.step_crossing[worst] * (1 + 1e-9)):
             return None, False, None
-        alone = dataclasses.replace(b, cases=[cases[worst]], responses=[b.responses[worst]],
-                                    step_crossing=[b.step_crossing[worst]], worst=0)
-        result, built, warm = self.solve(model, [cases[worst]], alone)
+        result, built, warm = self.solve(model, [cases[worst]], b.alone(worst))
         return (result, built, warm) if result.certified else (None, built, None)
 
     def __call__(self, point: dict) -> dict:

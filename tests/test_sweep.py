@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import dataclasses
 import subprocess
 import sys
 
@@ -218,8 +217,7 @@ def test_the_worst_case_alone_certifies_as_the_full_problem_does():
     assert full["certified_by"] == "all cases"
     assert relaxed["T_opt_s"] == full["T_opt_s"] == full["T_min_s"]
     model, cases, b = _point(45.0, 0.0)
-    alone = dataclasses.replace(b, cases=[cases[b.worst]], responses=[b.responses[b.worst]],
-                                step_crossing=[b.step_crossing[b.worst]], worst=0)
+    alone = b.alone(b.worst)
     T_alone = MinTimePlanner(model, [cases[b.worst]], b.H, b.reference.crossing,
                              N=40).plan(alone).T_nlp
     T_all = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=40).plan(b).T_nlp
