@@ -21,6 +21,7 @@ problem is its global maximum). So the bound holds however long one looks.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
 import os
@@ -29,11 +30,117 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from models.compiled import cache_dir
-from models.contact import _SIDE_AXES, PARAMETERS, ContactLaw, LoadLimits, law_parameters, wall_energy
+from models.compiled import cache_dir, compiled
+from models.contact import _SIDE_AXES, LAW, PARAMETERS, ContactLaw, LoadLimits, law_parameters
 from models.peg_hole import MisalignedPeg, corner_excursion
 
-BOUND_VERSION = 1.0   # raise when the bound's computation changes (invalidates the disk cache)
+BOUND_VERSION = 2.0   # raise when the bound's computation changes (invalidates the disk cache)
+SUBPROBLEM_COLUMNS = 3 + 1 + 8 + len(PARAMETERS) + 9   # Δ, t, w, the law's p, C⁻¹
+
+
+@functools.cache
+def bound_functions() -> tuple[ca.Function, ca.Function, ca.Function]:
+    """newton(Δ, t, w, p, C⁻¹) -> [φ, ∇φ, vec ∇²φ, U, wᵀo] of φ = U(Δ) − t wᵀo(Δ), the
+    same without the derivatives (value: [φ, U, wᵀo], for line searches and brackets), and
+    overhang(Δ, p, C⁻¹) -> [o, vec ∂o/∂Δ], for any case (the law's parameter vector p,
+    `models.contact.PARAMETERS`) and any hand compliance C: built once, compiled once
+    (`models.compiled`)."""
+    delta, t, w = ca.SX.sym("delta", 3), ca.SX.sym("t"), ca.SX.sym("w", 8)
+    p, c9 = ca.SX.sym("p", len(PARAMETERS)), ca.SX.sym("cinv", 9)
+    cinv = ca.reshape(c9, 3, 3)      # column-major, as numpy's order="F"
+    d, s = p[0:3], p[3:6]
+    tan_a, width, clearance = (p[PARAMETERS.index(n)] for n in ("tan_alpha", "peg_width",
+                                                                "clearance"))
+    U = 0.5 * ca.dot(delta, cinv @ delta) + LAW["wall_energy"](delta, p)
+    excursion = corner_excursion(d[2] - s[2] * delta[2], width, tan_a)
+    overhang = ca.vertcat(*[sigma * (d[j] - s[j] * delta[j]) - clearance + corner * excursion
+                            for j, sigma in _SIDE_AXES for corner in (1.0, -1.0)])
+    phi = U - t * ca.dot(w, overhang)
+    hess, grad = ca.hessian(phi, delta)
+    # one output row per quantity, so that a batch converts to numpy once
+    newton = ca.Function("wall_bound_newton", [delta, t, w, p, c9],
+                         [ca.vertcat(phi, grad, ca.vec(hess), U, ca.dot(w, overhang))])
+    value = ca.Function("wall_bound_value", [delta, t, w, p, c9],
+                        [ca.vertcat(phi, U, ca.dot(w, overhang))])
+    geometry = ca.Function("wall_bound_overhang", [delta, p, c9],
+                           [ca.vertcat(overhang, ca.vec(ca.jacobian(overhang, delta)))])
+    return tuple(compiled([newton, value, geometry], "wall_bound"))
+
+
+@functools.cache
+def mapped(which: int, n: int) -> ca.Function:
+    """`bound_functions()[which]` over n rows (one Function per size, built once)."""
+    return bound_functions()[which].map(n)
+
+
+def _padded(n: int) -> int:
+    """Batches are evaluated at a few sizes (four per octave), each mapped Function built
+    once."""
+    if n <= 8:
+        return max(n, 1)
+    step = 1 << (int(np.log2(n - 1)) - 2)
+    return -(-n // step) * step
+
+
+def _rows(which: int, delta: np.ndarray, t: np.ndarray, w: np.ndarray, q: np.ndarray
+          ) -> np.ndarray:
+    """The family's Function `which` of every row (q: the row's p and C⁻¹, flattened),
+    one output column per row."""
+    n = len(t)
+    size = _padded(n)
+    rows = np.zeros((size, SUBPROBLEM_COLUMNS))
+    rows[:n] = np.c_[delta, t, w, q]
+    rows[n:] = rows[0]
+    k = len(PARAMETERS)
+    return mapped(which, size)(rows[:, :3].T, rows[:, 3][None], rows[:, 4:12].T,
+                                rows[:, 12:12 + k].T, rows[:, 12 + k:].T).full()[:, :n]
+
+
+def _newton(delta: np.ndarray, t: np.ndarray, w: np.ndarray, q: np.ndarray
+            ) -> list[np.ndarray]:
+    """φ, ∇φ, ∇²φ, U and wᵀo of every row."""
+    out = _rows(0, delta, t, w, q)
+    n = len(t)
+    return [out[0], out[1:4].T, out[4:13].T.reshape(n, 3, 3), out[13], out[14]]
+
+
+def _value(delta: np.ndarray, t: np.ndarray, w: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """φ, U and wᵀo of every row (3, n)."""
+    return _rows(1, delta, t, w, q)
+
+
+def _minimise(delta: np.ndarray, t: np.ndarray, w: np.ndarray, q: np.ndarray,
+              iterations: int = 25) -> np.ndarray:
+    """argmin U(Δ) − t wᵀo(Δ) for every row, by Newton's method with step halving; a row
+    stops when its Newton decrement is below 1e-14 of its U, or when eight halvings find no
+    decrease (both: round-off level). Every row's result is its own: the rows only share
+    the calls."""
+    delta = delta.copy()
+    live = np.arange(len(t))
+    for _ in range(iterations):
+        phi, grad, H, U, _ = _newton(delta[live], t[live], w[live], q[live])
+        step = -np.linalg.solve(H, grad[..., None])[..., 0]
+        decrement = -np.einsum("ki,ki->k", grad, step)
+        active = decrement > 1e-14 * np.maximum(np.abs(U), 1e-12)
+        live, phi, step, decrement = live[active], phi[active], step[active], decrement[active]
+        if not len(live):
+            break
+        size = np.ones(len(live))
+        pending = np.ones(len(live), bool)     # no decrease found yet
+        for _ in range(8):
+            rows = np.flatnonzero(pending)
+            trial = delta[live[rows]] + size[rows, None] * step[rows]
+            worse = _value(trial, t[live[rows]], w[live[rows]], q[live[rows]])[0] > (
+                phi[rows] - 0.25 * size[rows] * decrement[rows] + 1e-15 * np.abs(phi[rows]))
+            delta[live[rows[~worse]]] = trial[~worse]
+            pending[rows[~worse]] = False
+            if not pending.any():
+                break
+            size[rows[worse]] *= 0.5
+        live = live[~pending]
+        if not len(live):
+            break
+    return delta
 
 
 @dataclass
@@ -55,27 +162,22 @@ class WallBoundProblem:
     Δ(t) = argmin U(Δ) − t wᵀo(Δ) (a strongly convex minimisation, by Newton's method), with
     U(Δ(t)) and wᵀo(Δ(t)) both increasing in t; a bisection on t brackets U(Δ(t)) = E, and
     the value at the bracket's upper end bounds the maximum from above. All subproblems of a
-    bound are solved at once (one mapped CasADi call per Newton step)."""
+    bound, and of every problem given to `bounds` at once, share the mapped calls of one
+    compiled Function; each problem's numbers are those it has alone."""
 
     def __init__(self, peg: MisalignedPeg, law: ContactLaw, compliance: np.ndarray,
                  limits: LoadLimits, gripper: float = 0.0):
         self.limits = limits
         tan_a = peg.tan_alpha
+        p = law_parameters(peg, law, gripper)
         # everything the results depend on, for the disk cache (and the code's version)
-        self.numbers = np.r_[law_parameters(peg, law, gripper), np.ravel(compliance),
-                             limits.mode == "contact", limits.Fx, limits.Fy, limits.tau_z,
-                             limits.normal_max, BOUND_VERSION]
-        delta = ca.SX.sym("delta", 3)
-        U = (0.5 * ca.dot(delta, ca.DM(np.linalg.inv(compliance)) @ delta)
-             + wall_energy(peg, law, gripper)(delta))
-        d, s = peg.misalignment, peg.signs
-        excursion = corner_excursion(d[2] - s[2] * delta[2], peg.peg_width, tan_a)
-        overhang = ca.vertcat(*[sigma * (d[j] - s[j] * delta[j]) - peg.clearance
-                                + corner * excursion
-                                for j, sigma in _SIDE_AXES for corner in (1.0, -1.0)])
+        self.numbers = np.r_[p, np.ravel(compliance), limits.mode == "contact", limits.Fx,
+                             limits.Fy, limits.tau_z, limits.normal_max, BOUND_VERSION]
+        self.q = np.r_[p, np.ravel(np.linalg.inv(compliance), order="F")]
+        s = peg.signs
         # a corner's wall force per metre of overhang: its half of the side's stiffness,
         # times tan² α (the wall's lateral stiffness)
-        K = law_parameters(peg, law, gripper)[PARAMETERS.index("corner_stiffness")] * tan_a**2
+        K = p[PARAMETERS.index("corner_stiffness")] * tan_a**2
         lever = peg.peg_width / 2.0
         # β of each corner (rows) in each load (columns: normal per side, Fx, Fy, τz)
         beta = np.zeros((8, 7))
@@ -84,15 +186,7 @@ class WallBoundProblem:
             beta[c, 4 + j] = K * sigma * s[j]
             beta[c, 6] = K * lever * corner * s[2]
         self.beta = beta
-        self._overhang = ca.Function("overhang", [delta], [overhang])
-        w, t = ca.SX.sym("w", 8), ca.SX.sym("t")
-        phi = U - t * ca.dot(w, overhang)
-        hess, grad = ca.hessian(phi, delta)
-        # one output row per quantity, so that a batch converts to numpy once
-        self._newton = ca.Function("newton", [delta, t, w], [ca.vertcat(
-            phi, grad, ca.vec(hess), U, ca.dot(w, overhang))])
-        self._batch: dict[int, ca.Function] = {}
-        self.rest = self._minimise(np.zeros((1, 3)), np.zeros(1), np.zeros((1, 8)))[0]
+        self.rest = _minimise(np.zeros((1, 3)), np.zeros(1), np.zeros((1, 8)), self.q[None])[0]
         self.rest_energy = float(self._evaluate(self.rest[None], np.zeros(1),
                                                 np.zeros((1, 8)))[3][0])
         self.subproblems = self._subproblems()
@@ -112,42 +206,19 @@ class WallBoundProblem:
         return out
 
     def _evaluate(self, delta: np.ndarray, t: np.ndarray, w: np.ndarray) -> list[np.ndarray]:
-        n = len(t)
-        if n not in self._batch:
-            self._batch[n] = self._newton.map(n)
-        out = self._batch[n](delta.T, t[None, :], w.T).full()
-        return [out[0], out[1:4].T, out[4:13].T.reshape(n, 3, 3), out[13], out[14]]
-
-    def _minimise(self, delta: np.ndarray, t: np.ndarray, w: np.ndarray,
-                  iterations: int = 25) -> np.ndarray:
-        """argmin U(Δ) − t wᵀo(Δ) for every row, by Newton's method with step halving; stops
-        when every row's Newton decrement is below 1e-14 of its U (round-off level)."""
-        delta = delta.copy()
-        for _ in range(iterations):
-            phi, grad, H, U, _ = self._evaluate(delta, t, w)
-            step = -np.linalg.solve(H, grad[..., None])[..., 0]
-            decrement = -np.einsum("ki,ki->k", grad, step)
-            active = decrement > 1e-14 * np.maximum(np.abs(U), 1e-12)
-            if not active.any():
-                break
-            size = np.where(active, 1.0, 0.0)
-            for _ in range(8):
-                trial = delta + size[:, None] * step
-                worse = self._evaluate(trial, t, w)[0] > (phi - 0.25 * size * decrement
-                                                          + 1e-15 * np.abs(phi))
-                worse &= active
-                if not worse.any():
-                    break
-                size[worse] *= 0.5
-            delta = trial
-        return delta
+        return _newton(delta, t, w, np.repeat(self.q[None], len(t), axis=0))
 
     def potential(self, delta: np.ndarray) -> float:
         """U(Δ): the arm's spring energy and the walls' potential, J."""
         return float(self._evaluate(np.atleast_2d(delta), np.zeros(1), np.zeros((1, 8)))[3][0])
 
+    def _geometry(self, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k = len(PARAMETERS)
+        out = np.array(bound_functions()[2](delta, self.q[:k], self.q[k:])).ravel()
+        return out[:8], out[8:].reshape(3, 8).T
+
     def overhang(self, delta: np.ndarray) -> np.ndarray:
-        return np.array(self._overhang(delta)).ravel()
+        return self._geometry(np.asarray(delta, float))[0]
 
     def loads_at(self, delta: np.ndarray) -> np.ndarray:
         """[normal per side (4), Fx, Fy, τz] at Δ, with the moment's lever at its bound b/2
@@ -157,40 +228,9 @@ class WallBoundProblem:
     def bound(self, energy: float, rounds: int = 40, precision: float = 1e-7) -> WallBound:
         """The largest of every judged load over U(Δ) ≤ energy (see the module docstring);
         the dual's bracket on log t narrowed to `precision`."""
-        values = np.zeros(7)
-        rest_loads = self.loads_at(self.rest)
-        for k in range(7):
-            values[k] = abs(rest_loads[k])
-        if energy > self.rest_energy:
-            w = np.array([sub[2] for sub in self.subproblems])
-            n = len(w)
-            H = self._evaluate(self.rest[None], np.zeros(1), np.zeros((1, 8)))[2][0]
-            g = w @ self._jacobian()
-            curvature = np.einsum("ki,ij,kj->k", g, np.linalg.inv(H), g)
-            t_mid = np.sqrt(2.0 * (energy - self.rest_energy) / np.maximum(curvature, 1e-300))
-            lo, hi = t_mid / 2.0, t_mid * 2.0
-            start = np.repeat(self.rest[None], n, axis=0)
-            d_lo = self._minimise(start, lo, w)
-            d_hi = self._minimise(d_lo, hi, w)
-            for _ in range(20):    # widen until U(Δ(lo)) ≤ E ≤ U(Δ(hi))
-                U_lo, U_hi = self._evaluate(d_lo, lo, w)[3], self._evaluate(d_hi, hi, w)[3]
-                low, high = U_lo > energy, U_hi < energy
-                if not (low.any() or high.any()):
-                    break
-                lo = np.where(low, lo / 4.0, lo)
-                hi = np.where(high, hi * 4.0, hi)
-                d_lo, d_hi = self._minimise(d_lo, lo, w), self._minimise(d_hi, hi, w)
-            for _ in range(rounds):            # bisection on log t
-                if np.all(np.log(hi / lo) <= precision):
-                    break
-                mid = np.sqrt(lo * hi)
-                d_mid = self._minimise(d_lo, mid, w)
-                below = self._evaluate(d_mid, mid, w)[3] <= energy
-                lo, d_lo = np.where(below, mid, lo), np.where(below[:, None], d_mid, d_lo)
-                hi, d_hi = np.where(below, hi, mid), np.where(below[:, None], d_hi, d_mid)
-            upper = self._evaluate(d_hi, hi, w)[4]     # ≥ the maximum: hi ≥ the dual's root
-            for (k, _, _), value in zip(self.subproblems, upper):
-                values[k] = max(values[k], value)
+        return bounds([self], [energy], rounds, precision)[0]
+
+    def _finish(self, energy: float, values: np.ndarray) -> WallBound:
         normal, load = values[:4], values[4:]
         lim = self.limits
         if lim.mode == "contact":
@@ -198,11 +238,6 @@ class WallBoundProblem:
         else:
             ratio = max(load[0] / lim.Fx, load[1] / lim.Fy, load[2] / lim.tau_z)
         return WallBound(energy=float(energy), normal=normal, load=load, ratio=float(ratio))
-
-    def _jacobian(self) -> np.ndarray:
-        """∂o/∂Δ at the rest (8, 3)."""
-        d = ca.SX.sym("d", 3)
-        return np.array(ca.Function("J", [d], [ca.jacobian(self._overhang(d), d)])(self.rest))
 
     def allowed_energy(self, ratio: float = 1.0, rtol: float = 1e-3) -> float:
         """The largest energy whose bound stays within `ratio` of the limits, or the rest
@@ -238,3 +273,94 @@ class WallBoundProblem:
             f = excess(r)
             lo, f_lo, hi, f_hi = (r, f, hi, f_hi) if f <= 0.0 else (lo, f_lo, r, f)
         return self.rest_energy + lo * lo
+
+
+def bounds(problems: list[WallBoundProblem], energies, rounds: int = 40,
+           precision: float = 1e-7) -> list[WallBound]:
+    """`WallBoundProblem.bound` of each problem at its energy, all subproblems of all
+    problems in the same mapped calls. A problem's bracket is widened and narrowed until
+    every one of its own subproblems is within `precision` (and no longer), so each answer
+    is the one its problem gives alone, whatever it is batched with."""
+    energies = np.asarray(energies, float)
+    values = np.array([np.abs(p.loads_at(p.rest)) for p in problems]).reshape(len(problems), 7)
+    above = [i for i, p in enumerate(problems) if energies[i] > p.rest_energy]
+    if above:
+        owner = np.concatenate([np.full(len(problems[i].subproblems), i) for i in above])
+        load = np.concatenate([[k for k, _, _ in problems[i].subproblems] for i in above])
+        w = np.vstack([[sub[2] for sub in problems[i].subproblems] for i in above])
+        q = np.vstack([problems[i].q for i in owner])
+        rest = np.vstack([problems[i].rest for i in owner])
+        E = energies[owner]
+        n = len(owner)
+        H = _newton(rest, np.zeros(n), np.zeros((n, 8)), q)[2]
+        J = np.array([problems[i]._geometry(problems[i].rest)[1] for i in above])
+        J = J[np.searchsorted(above, owner)]
+        slope = np.einsum("ki,kij->kj", w, J)        # ∇(wᵀo) at the rest
+        curvature = np.einsum("ki,kij,kj->k", slope, np.linalg.inv(H), slope)
+        rest_energy = np.array([problems[i].rest_energy for i in owner])
+        t_mid = np.sqrt(2.0 * (E - rest_energy) / np.maximum(curvature, 1e-300))
+        lo, hi = t_mid / 2.0, t_mid * 2.0
+        d_lo = _minimise(rest, lo, w, q)
+        d_hi = _minimise(d_lo, hi, w, q)
+
+        def per_problem(flags: np.ndarray) -> np.ndarray:
+            """Rows whose problem has any flagged row."""
+            hit = np.zeros(len(problems), bool)
+            hit[owner[flags]] = True
+            return hit[owner]
+
+        open_ = np.ones(n, bool)
+        for _ in range(20):    # widen until U(Δ(lo)) ≤ E ≤ U(Δ(hi))
+            rows = np.flatnonzero(open_)
+            U_lo = _value(d_lo[rows], lo[rows], w[rows], q[rows])[1]
+            U_hi = _value(d_hi[rows], hi[rows], w[rows], q[rows])[1]
+            low, high = np.zeros(n, bool), np.zeros(n, bool)
+            low[rows], high[rows] = U_lo > E[rows], U_hi < E[rows]
+            open_ &= per_problem(low | high)
+            if not open_.any():
+                break
+            lo = np.where(low, lo / 4.0, lo)
+            hi = np.where(high, hi * 4.0, hi)
+            rows = np.flatnonzero(open_)
+            d_lo[rows] = _minimise(d_lo[rows], lo[rows], w[rows], q[rows])
+            d_hi[rows] = _minimise(d_hi[rows], hi[rows], w[rows], q[rows])
+        # the root of g(x) = log(U(Δ(eˣ)) − U_rest) − log(E − U_rest), nearly linear in
+        # x = log t (slope ≈ 2): a secant estimate, probed at ± precision/2, brackets the
+        # root to `precision` in a round or two; a round that does not halve the bracket
+        # is followed by a bisection
+        def g(d: np.ndarray, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
+            U = _value(d, np.exp(x), w[rows], q[rows])[1]
+            return np.log(np.maximum(U - rest_energy[rows], 1e-300)) - np.log(
+                E[rows] - rest_energy[rows])
+
+        x_lo, x_hi = np.log(lo), np.log(hi)
+        g_lo = g(d_lo, x_lo, np.arange(n))
+        g_hi = g(d_hi, x_hi, np.arange(n))
+        bisect = np.zeros(n, bool)
+        open_ = np.ones(n, bool)
+        for _ in range(rounds):
+            open_ &= per_problem(x_hi - x_lo > precision)
+            rows = np.flatnonzero(open_)
+            if not len(rows):
+                break
+            a, b, glo, ghi = x_lo[rows], x_hi[rows], g_lo[rows], g_hi[rows]
+            width = b - a
+            secant = a - glo * width / np.where(ghi > glo, ghi - glo, 1.0)
+            guess = np.where(bisect[rows] | ~(ghi > glo), 0.5 * (a + b), secant)
+            probes = [np.clip(guess - 0.5 * precision, a, b), np.clip(guess + 0.5 * precision, a, b)]
+            for x in probes:
+                d = _minimise(np.where((x - a < b - x)[:, None], d_lo[rows], d_hi[rows]),
+                              np.exp(x), w[rows], q[rows])
+                value = g(d, x, rows)
+                below = value <= 0.0
+                inside = (x > x_lo[rows]) & (x < x_hi[rows])
+                up, down = rows[below & inside], rows[~below & inside]
+                x_lo[up], g_lo[up], d_lo[up] = x[below & inside], value[below & inside], \
+                    d[below & inside]
+                x_hi[down], g_hi[down], d_hi[down] = x[~below & inside], \
+                    value[~below & inside], d[~below & inside]
+            bisect[rows] = (x_hi[rows] - x_lo[rows]) > 0.5 * width
+        lo, hi = np.exp(x_lo), np.exp(x_hi)
+        upper = _value(d_hi, hi, w, q)[2]     # ≥ the maximum: hi ≥ the dual's root
+        np.maximum.at(values, (owner, load), upper)
+    return [p._finish(e, v) for p, e, v in zip(problems, energies, values)]

@@ -296,7 +296,7 @@ def robustness_benchmark(repeats: int, say: Progress) -> int:
     energy bound of each, each run with an empty library cache (so the compile is counted),
     then warm (without the compile), and without the bounds; the rigid claim's search (the
     min-curve against 256 points and the climbs); medians of `repeats`."""
-    from models import contact_stepper
+    from models import contact_stepper, wall_bound
     from models.contact_stepper import ContactStepper
     from ocp.contact_plan.robustness import ContactChecker
     from ocp.contact_plan.strategies import largest_safe_cap
@@ -321,6 +321,8 @@ def robustness_benchmark(repeats: int, say: Progress) -> int:
         with tempfile.TemporaryDirectory() as folder:
             os.environ["SCARA_CACHE"] = folder
             contact_stepper.stepper_run.cache_clear()
+            wall_bound.bound_functions.cache_clear()
+            wall_bound.mapped.cache_clear()
             checker = ContactChecker(insertion, task, paper)
             t0 = time.perf_counter()
             checker.peaks(points)
@@ -339,6 +341,8 @@ def robustness_benchmark(repeats: int, say: Progress) -> int:
         else:
             os.environ["SCARA_CACHE"] = kept
         contact_stepper.stepper_run.cache_clear()
+        wall_bound.bound_functions.cache_clear()
+        wall_bound.mapped.cache_clear()
         t0 = time.perf_counter()
         rigid_claim(model, task, cases, MisalignmentBox.of(task, positive=True))
         rows.setdefault("rigid claim, paper's signs (256 points, 12 climbs) s", []).append(

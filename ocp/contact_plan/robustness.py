@@ -33,7 +33,8 @@ import numpy as np
 from scipy.optimize import minimize
 
 from models.contact_stepper import STEPS, ContactStepper, row_names, stepper_run
-from models.wall_bound import WallBoundProblem
+from models.wall_bound import WallBoundProblem, bound_functions
+from models.wall_bound import bounds as wall_bounds
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.safety import Verdict
 from ocp.contact_plan.strategies import Strategy
@@ -95,11 +96,12 @@ class ContactChecker:
     def z(self, t: np.ndarray) -> np.ndarray:
         return np.interp(t, self.strategy.t, self.strategy.z)
 
-    def bound_ratio(self, case: Case, energy: float) -> float:
+    def bound_ratios(self, cases: list[Case], energy: np.ndarray) -> np.ndarray:
+        """Each case's later bound / allowable at its energy in the hole (all in one batch)."""
         rule = self.task.rule
-        problem = WallBoundProblem(case, rule.law, rule.compliance, rule.limits,
-                                   self.task.model.robot.gripper_compliance)
-        return problem.bound(energy, precision=BOUND_PRECISION).ratio
+        problems = [WallBoundProblem(c, rule.law, rule.compliance, rule.limits,
+                                     self.task.model.robot.gripper_compliance) for c in cases]
+        return np.array([b.ratio for b in wall_bounds(problems, energy, precision=BOUND_PRECISION)])
 
     def _stack(self, cases: list[Case], size: int, bounds: bool) -> tuple[np.ndarray, ...]:
         """One stack through the stepper (padded to `size` by repeating its last case) and
@@ -108,8 +110,7 @@ class ContactChecker:
         stepper = ContactStepper(self.task.model, padded, self.task.law, self.task.limits)
         rows, energy = stepper.row_peaks(self.z, self.end)
         rows, energy = rows[:len(cases)], energy[:len(cases)]
-        bound = np.array([self.bound_ratio(c, E) for c, E in zip(cases, energy)]) if bounds \
-            else np.zeros(len(cases))
+        bound = self.bound_ratios(cases, energy) if bounds else np.zeros(len(cases))
         return rows, energy, bound
 
     def peaks_of(self, cases: list[Case], bounds: bool | None = None) -> Peaks:
@@ -121,6 +122,8 @@ class ContactChecker:
         stacks = [cases[lo:lo + size] for lo in range(0, n, size)]
         workers = max(1, min(self.task.workers, len(stacks)))
         stepper_run(size, STEPS)          # compiled (or loaded) once, before any fork
+        if bounds:
+            bound_functions()
         if workers == 1:
             parts = [self._stack(part, size, bounds) for part in stacks]
         else:

@@ -29,7 +29,7 @@ import numpy as np
 from models.contact import SIDES, ContactLaw, ContactResponse, LoadLimits
 from models.peg_hole import MisalignedPeg
 from models.scara import ScaraModel
-from models.wall_bound import WallBound, WallBoundProblem
+from models.wall_bound import WallBound, WallBoundProblem, bounds
 
 SETTLE_PERIODS = 2.0   # the horizon after the insertion ends, in periods of the slowest mode
 SAFE, UNSAFE, NOT_ASSESSED = "safe", "unsafe", "not assessed"
@@ -137,15 +137,18 @@ class SafetyRule:
     def judge(self, responses: list[ContactResponse], in_hole: float) -> Verdict:
         """The verdict on responses simulated past `in_hole`, the time every case is below
         the chamfer."""
-        verdicts, unsafe, unassessed = [], [], []
+        verdicts, unsafe, unassessed, ends = [], [], [], []
         for r in responses:
             k = int(np.searchsorted(r.t, in_hole))
             if k >= len(r.t) or not r.z[k] >= r.case.chamfer_end:
                 unassessed.append(f"case {r.case.name}: not simulated below the chamfer")
                 k = len(r.t) - 1
+            ends.append(k)
+        later_bounds = bounds([self.bound_problem(r.case) for r in responses],
+                              [float(r.energy[k]) for r, k in zip(responses, ends)])
+        for r, k, bound in zip(responses, ends, later_bounds):
             ratio = r.load_ratio
             peak = int(np.argmax(ratio[:k + 1]))
-            bound = self.bound_problem(r.case).bound(float(r.energy[k]))
             status = SAFE
             if ratio[peak] > 1.0:
                 status = UNSAFE
