@@ -79,9 +79,12 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
                         help="resample the recommended plan at this servo rate (verified again "
                              "as sampled); default: 10 kHz samples")
     parser.add_argument("--robust", action="store_true",
-                        help="also search the misalignment box (256 Sobol points and local "
-                             "climbs, as python -m studies.robustness) against the recommended "
-                             "plan; in summary.yaml's `recommended.robustness`")
+                        help="hand out a plan safe over the whole misalignment box: the "
+                             "recommended plan searched there (256 Sobol points and local "
+                             "climbs, as python -m studies.robustness) and, if it is not safe, "
+                             "the paper's strategy made safe slowed until the search finds "
+                             "nothing over the allowable (minutes); in summary.yaml's "
+                             "`recommended.robustness` and `.robust_steps`")
     args = parser.parse_args(argv)
     check_arguments(args)
     if args.robust and (args.no_contact or args.no_recommended):
@@ -302,15 +305,14 @@ def main(argv: list[str] | None = None) -> int:
 
         insertion = InsertionTask.of(model, task, cases)
         recommended = recommended_plan(insertion, b, args.servo_hz, say)
-    robustness = None
+    robustness = steps = None
     if recommended is not None and args.robust:
-        from ocp.contact_plan.robustness import ContactChecker, search_contact
+        from ocp.contact_plan.recommended import robust_plan
         from ocp.problem.misalignments import MisalignmentBox
 
-        say("the misalignment box against the recommended plan: 256 Sobol points and climbs")
         # the same insertion task: its rule's bound problems are built once
-        robustness = search_contact(ContactChecker(insertion, task, recommended.strategy),
-                                    MisalignmentBox.of(task), "recommended")
+        recommended, robustness, steps = robust_plan(insertion, task, b, recommended,
+                                                        MisalignmentBox.of(task), say=say)
     cycle = None
     if args.start_height is not None:
         from ocp.contact_plan.comparison import compare_strategies  # only the cycle needs it
@@ -328,6 +330,8 @@ def main(argv: list[str] | None = None) -> int:
             data["recommended"] = recommended.summary()
             if robustness is not None:
                 data["recommended"]["robustness"] = robustness.summary()
+            if steps is not None:
+                data["recommended"]["robust_steps"] = steps
             write_recommended(out / "recommended.csv", recommended)
             files.append("recommended.csv")
         (out / "summary.yaml").write_text(yaml.safe_dump(data, sort_keys=False,
@@ -345,6 +349,8 @@ def main(argv: list[str] | None = None) -> int:
             print_cycle_table(cycle.summary)
         print_table(cases, b, r, checks, contact, args.N, args.dynamics, args.out, files,
                     time.perf_counter() - start)
+        if steps is not None and len(steps) > 1:
+            print(f"robust plan: {recommended.basis}")
         if robustness is not None:
             print(box_line(robustness))
         if recommended is not None:
@@ -353,7 +359,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def box_line(search) -> str:
-    """What the search over the misalignment box found against the recommended plan."""
+    """What the search over the misalignment box found against the plan handed out."""
     dx, dy, dtheta = search.worst.points[0]
     where = (f"worst found {search.worst_ratio:.3f} of its allowable at dx {dx * 1e6:.2f} µm, "
              f"dy {dy * 1e6:.2f} µm, dθz {dtheta * 1e3:.3f} mrad")

@@ -75,8 +75,13 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
                         help="plans of the rigid exchange at most (0: none)")
     parser.add_argument("--exchange-rounds", type=int, default=3,
                         help="plans of the contact exchange at most (0: none)")
+    parser.add_argument("--add", type=int, default=1,
+                        help="points over the allowable added as cases per exchange round "
+                             "(default 1: the worst; more cover several exposed regions)")
     parser.add_argument("--no-figures", action="store_true")
     args = parser.parse_args(argv)
+    if not 1 <= args.add <= 26:
+        raise InputError(f"--add: must be between 1 and 26, got {args.add}")
     for name in ("samples", "starts", "rigid_rounds", "exchange_rounds"):
         value = getattr(args, name)
         if value < (1 if name == "samples" else 0):
@@ -141,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         say("contact exchange: the plan re-planned with the worst point added")
         summary["contact_exchange"] = robust_strategy(
             model, task, cases, planner, box, args.exchange_rounds, args.samples, args.seed,
-            args.starts, say=say, first=(strategy, found)).summary()
+            args.starts, say=say, first=(strategy, found), added=args.add).summary()
     summary["task"] = task.raw
     summary["wall_time_s"] = time.perf_counter() - start
 

@@ -10,7 +10,7 @@ import pytest
 from models.contact import EDGE_RADIUS, SIDES, V_SLIP, ContactLaw, contact_loads, simulate_contact
 from models.errors import InputError
 from models.simulation import step_response
-from models.wall_bound import WallBoundProblem
+from models.wall_bound import WallBoundProblem, bounds
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.strategies import constant_speed_strategy
 from ocp.problem.cases import build_cases
@@ -163,6 +163,26 @@ def test_energy_is_conserved_in_the_hole_and_bounds_every_later_load(model):
     bound = insertion.rule.bound_problem(case).bound(float(E[0]))
     assert np.all(r.normal[held].max(axis=0) <= bound.normal * (1 + 1e-9))
     assert np.abs(r.w[held, 2]).max() <= bound.load[2] * (1 + 1e-9)
+
+
+def test_wall_bound_of_a_case_does_not_depend_on_its_batch(model):
+    """The bounds of several cases computed in one batch are, number for number, those each
+    case gives alone (each is narrowed on its own), in either order; and a larger energy
+    never gives a smaller bound (the energy set grows)."""
+    task = load_task()
+    C = model.J0 @ np.linalg.solve(model.K, model.J0.T)
+    problems = [WallBoundProblem(c, contact_law(task), C, load_limits(task))
+                for c in build_cases(task)[:4]]
+    energies = [p.rest_energy + e for p, e in zip(problems, (2e-6, 5e-6, 1e-5, 3e-5))]
+    alone = [p.bound(e, precision=1e-4) for p, e in zip(problems, energies)]
+    together = bounds(problems[::-1], energies[::-1], precision=1e-4)[::-1]
+    for a, b in zip(alone, together):
+        assert a.ratio == b.ratio
+        np.testing.assert_array_equal(a.normal, b.normal)
+        np.testing.assert_array_equal(a.load, b.load)
+    more = [p.bound(1.5 * e - 0.5 * p.rest_energy, precision=1e-4)
+            for p, e in zip(problems, energies)]
+    assert all(m.ratio > a.ratio for m, a in zip(more, alone))
 
 
 def test_wall_bound_against_an_independent_search(model):

@@ -13,7 +13,15 @@ import pytest
 
 from models.contact_stepper import ContactStepper
 from ocp.contact_plan.insertion import InsertionTask
-from ocp.contact_plan.robustness import ContactChecker, robust_strategy, search_contact
+from ocp.contact_plan.recommended import Recommendation, robust_plan, slowed, whole_motion
+from ocp.contact_plan.robustness import (
+    ContactChecker,
+    ContactSearch,
+    Peaks,
+    exact_check,
+    robust_strategy,
+    search_contact,
+)
 from ocp.contact_plan.strategies import constant_speed_strategy, largest_safe_speed
 from ocp.problem.cases import build_cases, case_for
 from ocp.problem.misalignments import MisalignmentBox, cases_at, grid_points, signed, sobol_points
@@ -197,3 +205,71 @@ def test_an_aligned_point_is_refused_as_a_case_and_passes_the_checks(model, task
     b = plan_baseline(model, cases)
     assert RigidChecker(model, task, b.min_curve).violation(np.zeros(3))[0] == 0.0
     assert ContactChecker(insertion, task, fast).ratio(np.zeros(3)) == 0.0
+
+
+def test_exposed_points_are_the_worst_first_and_spaced(task):
+    """`exceeding` keeps points over the allowable only, worst first, none closer than the
+    spacing to one kept before it (in the box's unit coordinates)."""
+    box = MisalignmentBox.of(task)
+    d, th = box.d, box.dtheta
+    points = np.array([[d, d, th], [0.99 * d, d, th], [-d, 0.0, 0.0], [0.0, -d, th],
+                       [0.0, 0.0, -th]])
+    ratio = np.array([1.3, 1.4, 1.2, 0.9, 1.1])
+    zeros = np.zeros(len(points))
+    samples = Peaks(points, ratio[:, None], zeros, zeros)
+    search = ContactSearch("p", box, ("r",), samples, samples.take([0]), ["a"],
+                           samples.take([1]), climbs=[{"to": [d, -d, 0.0], "ratio": 1.25}])
+    kept = search.exceeding(3)
+    np.testing.assert_array_equal(kept, [points[1], [d, -d, 0.0], points[2]])
+    assert len(search.exceeding(10)) == 4          # 1.4, 1.25, 1.2, 1.1: not 0.9, not 1.3
+    assert len(search.exceeding(10, spacing=0.0)) == 6   # the worst is a sample too
+
+
+def test_slowed_strategy_is_the_same_path_later(insertion, fast):
+    s = slowed(insertion, fast, 2.0)
+    assert s.contact_speed == pytest.approx(fast.contact_speed / 2.0, rel=1e-12)
+    assert s.crossing_s == pytest.approx(2.0 * fast.crossing_s, rel=1e-9)
+    t = np.linspace(0.0, fast.crossing_s, 50)
+    np.testing.assert_allclose(np.interp(2.0 * t, s.t, s.z), np.interp(t, fast.t, fast.z),
+                               rtol=0, atol=1e-12)
+    assert s.z[-1] == pytest.approx(fast.z[-1], rel=1e-12)
+
+
+def test_robust_plan_hands_out_a_plan_the_exact_simulation_finds_safe_where_the_first_failed(
+        model, task, cases):
+    """A speed safe for case f alone (as deep as the box's corner) is not safe over the box;
+    the robust hand-out slows it (or caps the paper's strategy lower) until the search finds
+    nothing over the allowable. The exact simulation then finds the first plan's worst point
+    safe under the plan handed out, which crosses the chamfer more slowly than the first."""
+    one = InsertionTask.of(model, task, [cases[5]])
+    first = largest_safe_speed(one, start=1e-3, rtol=5e-2,
+                               stepper=ContactStepper(model, [cases[5]], one.law, one.limits))
+    b = plan_baseline(model, [cases[5]])
+    t, z = whole_motion(one, first, 1e-4)
+    plan = Recommendation(first, one.verdict(first.t, first.z), None, first,
+                          first.contact_speed, t, z)
+    box = MisalignmentBox.of(task)
+    kw = {"samples": 8, "starts": 1, "evaluations": 12}
+    robust, found, taken = robust_plan(one, task, b, plan, box, **kw)
+    assert taken[0]["worst_ratio"] > 1.0 and len(taken) >= 2
+    assert found.safe and robust.verdict.safe and robust.box == found.summary()
+    assert robust.strategy.crossing_s > first.crossing_s   # slower through the chamfer
+    safe_ones = [s["cycle_s"] for s in taken[1:] if s["verdict"] == "safe"
+                 and s["worst_ratio"] <= 1.0]
+    assert robust.strategy.cycle_s == min(safe_ones)
+    first_worst = search_contact(ContactChecker(one, task, first), box, "first", exact=False,
+                                 **kw).worst.points[0]
+    assert exact_check(one, task, first_worst, robust.strategy).cases[0].status == "safe"
+
+
+def test_robust_plan_refuses_cases_shallower_than_the_box(model, task, cases, insertion,
+                                                          fast):
+    """A plan for case b alone speeds up once b is through, while deeper points of the box
+    are still on the chamfer: the robust hand-out asks for the box's deepest point as a
+    case instead of slowing a plan that cannot get there."""
+    from models.errors import InputError
+
+    one = InsertionTask.of(model, task, [cases[1]])
+    plan = Recommendation(fast, None, None, fast, fast.contact_speed, fast.t, fast.z)
+    with pytest.raises(InputError, match=r"--robust: .*box's deepest point"):
+        robust_plan(one, task, plan_baseline(model, [cases[1]]), plan, MisalignmentBox.of(task))

@@ -69,12 +69,13 @@ class InsertionTask:
                               max(dt, 1e-5))
         return np.r_[t, t[-1] + tm[1:]], np.r_[z, z[-1] + zm[1:]]
 
-    def crossing_time(self, t: np.ndarray, z: np.ndarray) -> float:
-        """The first time z reaches the chamfer's end (linear between samples)."""
-        k = int(np.flatnonzero(z >= self.chamfer_end)[0])
+    def crossing_time(self, t: np.ndarray, z: np.ndarray, depth: float | None = None) -> float:
+        """The first time z reaches the chamfer's end, or `depth` (linear between samples)."""
+        depth = self.chamfer_end if depth is None else depth
+        k = int(np.flatnonzero(z >= depth)[0])
         if k == 0:
             return float(t[0])
-        f = (self.chamfer_end - z[k - 1]) / (z[k] - z[k - 1])
+        f = (depth - z[k - 1]) / (z[k] - z[k - 1])
         return float(t[k - 1] + f * (t[k] - t[k - 1]))
 
     def responses(self, t: np.ndarray, z: np.ndarray) -> list[ContactResponse]:

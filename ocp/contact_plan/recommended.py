@@ -6,23 +6,49 @@ It is the contact-consistent optimum (`contact_optimum`), started from the paper
 made safe (its crossing speed capped at the largest safe value) and from smooth shapes. Its
 whole profile, approach included, is sampled for the controller; resampled at a servo rate
 it is judged by the rule again, since the controller follows the samples linearly.
+
+Safe for every part (`robust_plan`): the plan is searched over the whole misalignment box
+(`ocp.contact_plan.robustness`). If the optimum of the task's cases is not safe there, it is
+played slower, and the paper's strategy made safe is capped lower, each stepped by the worst
+ratio found until the search finds nothing over the allowable, and the faster of the two is
+handed out instead; if neither gets there, nothing is. The search samples and climbs: it
+finds the worst points it can, it does not prove there are none.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from models.contact_stepper import ContactStepper
-from models.errors import InfeasibleError
+from models.errors import InfeasibleError, InputError
 from ocp.contact_plan.contact_optimum import ContactOptimum, contact_optimum
 from ocp.contact_plan.insertion import InsertionTask
-from ocp.contact_plan.moves import approach_profile
+from ocp.contact_plan.moves import approach_profile, approach_time
+from ocp.contact_plan.robustness import (
+    REFINE_EVALUATIONS,
+    REFINE_STARTS,
+    ContactChecker,
+    ContactSearch,
+    search_contact,
+)
 from ocp.contact_plan.safety import Verdict
-from ocp.contact_plan.strategies import Strategy, largest_safe_cap
+from ocp.contact_plan.strategies import (
+    Strategy,
+    largest_safe_cap,
+    speed_capped,
+    stop_and_cross_strategy,
+    strategy,
+)
+from ocp.problem.misalignments import SAMPLES, MisalignmentBox, deepest_case, signed
+from ocp.problem.task import Task
 from ocp.rigid_plan.baseline import Baseline
+
+ROBUST_STEPS = 6      # steps of the cap down at most
+ROBUST_MARGIN = 0.01  # each step aims this far below the allowable (the search's worst is a
+                      # lower estimate of the box's worst)
 
 
 @dataclass
@@ -35,6 +61,8 @@ class Recommendation:
     t: np.ndarray                    # the whole motion from the approach's start, s
     z: np.ndarray                    # z from first contact (negative during the approach), m
     servo_hz: float | None = None    # the rate it was resampled at, if any
+    basis: str = "the contact-consistent optimum of the task's cases"
+    box: dict | None = None          # the search over the misalignment box, if searched
 
     @property
     def zdot(self) -> np.ndarray:
@@ -58,17 +86,24 @@ class Recommendation:
                 "paper_made_safe": {"cycle_s": float(self.paper_safe.cycle_s),
                                     "cap_m_s": float(self.cap)},
                 "saving_vs_paper_made_safe": self.saving,
+                "basis": self.basis,
                 "optimum": self.optimum.report()}
 
     def instruction(self) -> str:
         """The one line a user acts on."""
         s = self.strategy
+        where = f"in the task's {len(self.verdict.cases)} cases (verified)"
+        if self.box is not None:
+            where += (f", and at most {self.box['worst']['ratio']:.3f} over the misalignment "
+                      f"box ({self.box['samples']} samples and {len(self.box['climbs'])} "
+                      f"climbs: searched, not proven)")
+        saving = (f"{self.saving:.1%} below" if self.saving >= 0.0 else
+                  f"{-self.saving:.1%} above")
         return (f"recommended: program recommended.csv: approach from rest, meet the chamfer at "
                 f"{s.contact_speed * 1e3:.3f} mm/s, through it in {s.crossing_s * 1e3:.2f} ms, "
                 f"stop at {s.z[-1] * 1e3:.3f} mm; cycle {s.cycle_s * 1e3:.2f} ms, "
-                f"{self.saving:.1%} below the paper's strategy made safe; every load at most "
-                f"{self.verdict.peaks.max():.3f} of its allowable in the task's "
-                f"{len(self.verdict.cases)} cases (verified)")
+                f"{saving} the paper's strategy made safe for the task's cases; every load at "
+                f"most {self.verdict.peaks.max():.3f} of its allowable {where}")
 
 
 def whole_motion(task: InsertionTask, s: Strategy, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -107,3 +142,91 @@ def recommended_plan(task: InsertionTask, baseline: Baseline, servo_hz: float | 
     dt = 1.0 / servo_hz if servo_hz else 1e-4
     t, z = whole_motion(task, s, dt)
     return Recommendation(s, verdict, optimum, paper_safe, cap, t, z, servo_hz)
+
+
+def slowed(task: InsertionTask, s: Strategy, factor: float) -> Strategy:
+    """The strategy's crossing played `factor` (> 1) times slower: z(t / factor) from first
+    contact to the chamfer's end, met at ż / factor, then the task's move to the final
+    depth; the approach recomputed for the slower contact speed."""
+    k = int(np.searchsorted(s.t, s.crossing_s, side="right"))
+    v_c = s.contact_speed / factor
+    return strategy(task, f"{s.name} slowed {factor:.4g}x", s.t[:k] * factor, s.z[:k], v_c,
+                    float(approach_time(v_c, task.height, task.v_max, task.a_max)))
+
+
+def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
+                plan: Recommendation, box: MisalignmentBox, steps: int = ROBUST_STEPS,
+                samples: int = SAMPLES, starts: int = REFINE_STARTS,
+                evaluations: int = REFINE_EVALUATIONS,
+                say: Callable[[str], None] = lambda s: None
+                ) -> tuple[Recommendation, ContactSearch, list[dict]]:
+    """The recommended plan safe over the misalignment box (module docstring): `plan` if
+    the search finds it safe there; else the faster of two slower families, each stepped
+    down by the worst ratio its last search found (the loads grow about linearly with the
+    speed), at most `steps` times, until the search finds nothing over the allowable and the
+    rule verifies it on the task's cases: the plan itself played slower (`slowed`), and the
+    paper's strategy made safe with a lower speed cap. Returns the plan handed out, its
+    search and every step taken. InfeasibleError if neither family gets there."""
+    deepest = deepest_case(problem, task.cases)
+    if deepest not in task.cases:
+        d = signed(deepest)
+        raise InputError(f"--robust: the task's cases are all shallower than the box's deepest "
+                         f"point ({d[0]:g}, {d[1]:g}, {d[2]:g}) (chamfer end "
+                         f"{deepest.chamfer_end * 1e6:.3f} µm): a plan for them speeds up while "
+                         f"it is still on the chamfer; add it as a case")
+
+    def search(s: Strategy) -> ContactSearch:
+        return search_contact(ContactChecker(task, problem, s), box, s.name, samples,
+                              starts=starts, evaluations=evaluations)
+
+    say(f"the misalignment box against the recommended plan: {samples} Sobol points and "
+        f"climbs")
+    found = search(plan.strategy)
+    taken = [{"family": "as planned", "plan": plan.strategy.name,
+              "cycle_s": float(plan.strategy.cycle_s), "verdict": plan.verdict.status,
+              "worst_ratio": found.worst_ratio, "exceed": found.exceed}]
+    if found.safe:
+        return replace(plan, box=found.summary()), found, taken
+    first = found.worst_ratio
+    families = {
+        "the plan played slower": (1.0, lambda x: slowed(task, plan.strategy, x), 1),
+        "the paper's strategy made safe, capped lower": (
+            plan.cap, lambda x: stop_and_cross_strategy(
+                task, speed_capped(baseline.min_curve, x, task.a_max, baseline.H)), -1),
+    }
+    best: tuple[Strategy, Verdict, ContactSearch, str] | None = None
+    for family, (x, make, sense) in families.items():
+        last = found
+        for _ in range(steps):
+            factor = max(last.worst_ratio, last.exact_ratio or 0.0, 1.0) / (1.0 - ROBUST_MARGIN)
+            x = x * factor ** sense
+            s = make(x)
+            if plan.servo_hz is not None:
+                s = resample(task, s, plan.servo_hz)
+            if best is not None and s.cycle_s >= best[0].cycle_s:
+                break                  # slower than a plan already safe over the box
+            verdict = task.verdict(s.t, s.z)
+            say(f"{family}: {s.name}, cycle {s.cycle_s * 1e3:.2f} ms, {verdict.status} in the "
+                f"task's cases" + ("; the box against it" if verdict.safe else ""))
+            last = search(s) if verdict.safe else last
+            taken.append({"family": family, "plan": s.name, "cycle_s": float(s.cycle_s),
+                          "verdict": verdict.status, "worst_ratio": last.worst_ratio,
+                          "exceed": last.exceed})
+            if verdict.safe and last.safe:
+                best = (s, verdict, last, family)
+                break
+    if best is None:
+        raise InfeasibleError(
+            f"--robust: no plan found safe over the misalignment box: the optimum of the "
+            f"task's cases reaches {first:.3f} of the allowable there, and neither it played "
+            f"slower nor the paper's strategy made safe with a lower cap gets within it in "
+            f"{steps} steps")
+    s, verdict, found, family = best
+    dt = 1.0 / plan.servo_hz if plan.servo_hz else 1e-4
+    t, z = whole_motion(task, s, dt)
+    basis = (f"{family} ({s.name}) to be safe over the misalignment box; the optimum of the "
+             f"task's cases, {plan.strategy.cycle_s * 1e3:.2f} ms, reaches {first:.3f} of the "
+             f"allowable there")
+    robust = Recommendation(s, verdict, plan.optimum, plan.paper_safe, plan.cap, t, z,
+                            plan.servo_hz, basis, found.summary())
+    return robust, found, taken

@@ -3,8 +3,9 @@ found by sampling and local climbs, and plans robust to the box by exchange.
 
 Every point of the box is judged as one more case of the strategy's task, by the safety
 rule's two numbers: the largest simulated load / allowable from first contact until the
-strategy is below the deepest case's chamfer (the task's `crossing_s`, the same instant for
-every point), and the bound on every later load from the energy left in the arm then
+strategy is below the chamfer of every point (the deeper of the task's deepest case and the
+box's corner; the same instant for every point: the task's `crossing_s` when its cases hold
+the corner), and the bound on every later load from the energy left in the arm then
 (`models.wall_bound`); its ratio is the larger. The search:
 
 1. Sobol points of the box (`ocp.problem.misalignments`), with the task's own cases and the
@@ -16,7 +17,7 @@ every point), and the bound on every later load from the energy left in the arm 
    the task's cases and the lattice (the contact is continuous across a sign change, so the
    climb is not confined to an orthant);
 3. the worst point found through the exact simulation (CVODES, the nonlinear robot), with
-   the task's deepest case beside it so that the rule's instant is the task's.
+   the deepest case beside it so that the rule's instant is the search's.
 
 The exchange method plans with a cheap strategy on the cases, searches the box, adds the
 worst point as a case if it is not safe, and plans again.
@@ -44,6 +45,7 @@ from ocp.problem.misalignments import (
     SEED,
     MisalignmentBox,
     cases_at,
+    deepest_case,
     grid_points,
     signed,
     sobol_points,
@@ -90,7 +92,9 @@ class ContactChecker:
                  chunk: int = CHUNK, bounds: bool = True):
         self.task, self.problem, self.strategy, self.chunk = task, problem, strategy, chunk
         self.bounds = bounds
-        self.end = float(strategy.crossing_s)
+        self.deepest = deepest_case(problem, task.cases)
+        self.end = float(strategy.crossing_s) if self.deepest in task.cases else \
+            task.crossing_time(strategy.t, strategy.z, self.deepest.chamfer_end)
         self.evaluations = 0
 
     def z(self, t: np.ndarray) -> np.ndarray:
@@ -195,6 +199,22 @@ class ContactSearch:
         exact = self.exact_ratio
         return self.worst_ratio <= 1.0 and (exact is None or exact <= 1.0)
 
+    def exceeding(self, most: int, spacing: float = 0.1) -> np.ndarray:
+        """Up to `most` points found over the allowable, worst first: the worst point, the
+        climbs' ends and the samples, each at least `spacing` from those kept before it (in
+        the box's unit coordinates), so that one round of an exchange can cover several
+        exposed regions."""
+        found = [(self.worst_ratio, self.worst.points[0])]
+        found += [(c["ratio"], np.asarray(c["to"])) for c in self.climbs]
+        found += list(zip(self.samples.ratio, self.samples.points))
+        kept: list[np.ndarray] = []
+        for ratio, p in sorted(found, key=lambda f: -f[0]):
+            if ratio <= 1.0 or len(kept) == most:
+                break
+            if all(np.linalg.norm(self.box.unit(p) - self.box.unit(k)) >= spacing for k in kept):
+                kept.append(p)
+        return np.array(kept).reshape(-1, 3)
+
     def percentiles(self) -> dict[str, float]:
         """Where each of the task's cases stands among the samples: the share of samples
         whose ratio is at most the case's, %."""
@@ -253,6 +273,27 @@ def climb(objective: Callable[[np.ndarray], float], box: MisalignmentBox, start:
     return point, value, len(seen)
 
 
+def climbs_from(checker: ContactChecker, box: MisalignmentBox, starts: np.ndarray,
+                evaluations: int) -> list[tuple[np.ndarray, float, int]]:
+    """`climb` on the checker's ratio from each start, the climbs in the task's worker
+    processes (forked; each climb is sequential, the climbs are independent)."""
+    workers = max(1, min(checker.task.workers, len(starts)))
+    stepper_run(1, STEPS)                 # the one-case library, before any fork
+    bound_functions()
+    if workers == 1:
+        return [climb(checker.ratio, box, s, evaluations) for s in starts]
+    _WORKER["checker"], _WORKER["box"] = checker, box
+    context = multiprocessing.get_context("fork")
+    with ProcessPoolExecutor(workers, mp_context=context) as pool:
+        found = list(pool.map(_climb_in_worker, starts, [evaluations] * len(starts)))
+    checker.evaluations += sum(f[2] for f in found)   # the workers' counts are their own
+    return found
+
+
+def _climb_in_worker(start: np.ndarray, evaluations: int) -> tuple[np.ndarray, float, int]:
+    return climb(_WORKER["checker"].ratio, _WORKER["box"], start, evaluations)
+
+
 def search_contact(checker: ContactChecker, box: MisalignmentBox, plan: str = "",
                    samples: int = SAMPLES, seed: int = SEED, starts: int = REFINE_STARTS,
                    evaluations: int = REFINE_EVALUATIONS, exact: bool = True,
@@ -278,8 +319,8 @@ def search_contact(checker: ContactChecker, box: MisalignmentBox, plan: str = ""
     if starts and len(others):
         chosen.append(int(others[np.argmax(stacked.ratio[others])]))
     climbs = []
-    for k in chosen:
-        p, v, spent = climb(checker.ratio, box, stacked.points[k], evaluations)
+    for k, (p, v, spent) in zip(chosen, climbs_from(checker, box, stacked.points[chosen],
+                                                    evaluations)):
         climbs.append({"from": stacked.points[k].tolist(),
                        "from_ratio": float(stacked.ratio[k]), "to": p.tolist(), "ratio": v,
                        "evaluations": spent})
@@ -293,9 +334,10 @@ def search_contact(checker: ContactChecker, box: MisalignmentBox, plan: str = ""
 
 
 def exact_check(task: InsertionTask, problem: Task, point: np.ndarray, s: Strategy) -> Verdict:
-    """The safety rule on the exact simulation for one point of the box, beside the task's
-    deepest case (so that 'in the hole' is the task's instant); the point's verdict first."""
-    deepest = max(task.cases, key=lambda c: c.chamfer_end)
+    """The safety rule on the exact simulation for one point of the box, beside the deepest
+    case (`deepest_case`: 'in the hole' is the search's instant); the point's verdict
+    first."""
+    deepest = deepest_case(problem, task.cases)
     pair = InsertionTask(task.model, [case_for(problem, *point, name="worst"), deepest],
                          task.law, task.limits, task.height, task.insertion_depth, task.v_max,
                          task.a_max, task.workers)
@@ -325,12 +367,14 @@ def robust_strategy(model, problem: Task, cases: list[Case],
                     box: MisalignmentBox, rounds: int = 3, samples: int = SAMPLES,
                     seed: int = SEED, starts: int = REFINE_STARTS,
                     evaluations: int = REFINE_EVALUATIONS, say=lambda s: None,
-                    first: tuple[Strategy, ContactSearch] | None = None) -> ContactExchange:
+                    first: tuple[Strategy, ContactSearch] | None = None,
+                    added: int = 1) -> ContactExchange:
     """The exchange method with a strategy `plan(task, stepper)` (e.g. the paper's made safe
     by `strategies.largest_safe_cap`): plan on the cases, search the box, add the worst point
-    as a case while it is not safe, at most `rounds` plans. Every plan is verified on its
-    cases by the exact simulation (the strategies' own `verified_edge`). `first`: the plan on
-    the cases and its search, if already done."""
+    (up to `added` points over the allowable, `ContactSearch.exceeding`) as cases while it is
+    not safe, at most `rounds` plans. Every plan is verified on its cases by the exact
+    simulation (the strategies' own `verified_edge`). `first`: the plan on the cases and its
+    search, if already done."""
     cases = list(cases)
     history: list[dict] = []
     converged, reason = False, ""
@@ -357,7 +401,12 @@ def robust_strategy(model, problem: Task, cases: list[Case],
         if k + 1 == rounds:
             reason = f"stopped after {rounds} plans with an unsafe point left"
             break
-        added = case_for(problem, *search.worst.points[0], name=f"x{k + 1}", label="exchange")
-        entry["added"] = added.name
-        cases.append(added)
+        points = search.exceeding(added)
+        if not len(points):            # the exact check alone found the worst unsafe
+            points = search.worst.points
+        suffix = "abcdefghijklmnopqrstuvwxyz" if len(points) > 1 else [""]
+        new = [case_for(problem, *p, name=f"x{k + 1}{suffix[j]}", label="exchange")
+               for j, p in enumerate(points)]
+        entry["added"] = ", ".join(c.name for c in new)
+        cases += new
     return ContactExchange(history, converged, reason, cases, s, task.verdict(s.t, s.z))

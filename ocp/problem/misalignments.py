@@ -100,3 +100,11 @@ def cases_at(task: Task, points: np.ndarray, prefix: str = "m") -> list[Case]:
     points = np.atleast_2d(np.asarray(points, float))
     return [case_for(task, *p, name=f"{prefix}{k:04d}", label="sampled",
                      where=f"misalignment {prefix}{k:04d}") for k, p in enumerate(points)]
+
+
+def deepest_case(task: Task, cases: list[Case]) -> Case:
+    """The deepest of the cases and of the task's box: its corner (d, d, dθ) is through the
+    chamfer last of every point (depth D tan α + z_r(dθ), D = max(|dx|, |dy|)), so that once
+    z is below both every point of the box is in the hole."""
+    corner = case_for(task, task.d, task.d, task.dtheta, name="corner", label="box")
+    return max([*cases, corner], key=lambda c: c.chamfer_end)
