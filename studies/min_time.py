@@ -78,17 +78,18 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--servo-hz", type=float, default=None,
                         help="resample the recommended plan at this servo rate (verified again "
                              "as sampled); default: 10 kHz samples")
-    parser.add_argument("--robust", action="store_true",
-                        help="hand out a plan safe over the whole misalignment box: the "
-                             "recommended plan searched there (256 Sobol points and local "
-                             "climbs, as python -m studies.robustness) and, if it is not safe, "
-                             "the paper's strategy made safe slowed until the search finds "
-                             "nothing over the allowable (minutes); in summary.yaml's "
-                             "`recommended.robustness` and `.robust_steps`")
+    parser.add_argument("--cases-only", action="store_true",
+                        help="hand out the fastest plan verified on the task's cases alone, "
+                             "without searching the misalignment box (by default the plan "
+                             "handed out is also searched over the whole box, 256 Sobol points "
+                             "and local climbs as python -m studies.robustness, and slowed "
+                             "until the search finds nothing over the allowable: a minute or "
+                             "two more; in summary.yaml's `recommended.robustness` and "
+                             "`.robust_steps`)")
     args = parser.parse_args(argv)
     check_arguments(args)
-    if args.robust and (args.no_contact or args.no_recommended):
-        raise InputError("--robust: searches the box against the recommended plan; drop "
+    if args.cases_only and (args.no_contact or args.no_recommended):
+        raise InputError("--cases-only: concerns the recommended plan; drop "
                          "--no-contact and --no-recommended")
     if args.servo_hz is not None:
         check_range(args.servo_hz, "--servo-hz", 0.0, MAX_SERVO_HZ, "Hz", low_open=True)
@@ -306,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
         insertion = InsertionTask.of(model, task, cases)
         recommended = recommended_plan(insertion, b, args.servo_hz, say)
     robustness = steps = None
-    if recommended is not None and args.robust:
+    if recommended is not None and not args.cases_only:
         from ocp.contact_plan.recommended import robust_plan
         from ocp.problem.misalignments import MisalignmentBox
 

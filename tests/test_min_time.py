@@ -390,8 +390,9 @@ def test_optimum_with_a_compliant_gripper_is_verified(robot):
 
 
 def test_cli_hands_out_the_recommended_plan(tmp_path):
-    """The main command's recommended plan (cases a and d, to keep it short), resampled at a
-    2 kHz servo rate and searched over the misalignment box: recommended.csv runs from rest at
+    """The main command's recommended plan (cases d and h, the box's deepest, to keep it
+    short), resampled at a 2 kHz servo rate and safe over the misalignment box (searched, and
+    slowed if the search finds it over): recommended.csv runs from rest at
     the approach height (z = −height) to rest at the final depth, its speed and acceleration
     within the z axis's limits, its chords' slopes as ż; the summary's verdict is the rule's on
     those very samples; the last line printed is the plan's instruction."""
@@ -399,23 +400,28 @@ def test_cli_hands_out_the_recommended_plan(tmp_path):
 
     task_file = tmp_path / "task.yaml"
     task_file.write_text(yaml.safe_dump({"cases": {
-        "a": {"label": "dx only", "dx": 1, "dy": 0, "dtheta": 0},
-        "d": {"label": "dy > dx", "dx": "rho", "dy": 1, "dtheta": 0}}}))
+        "d": {"label": "dy > dx", "dx": "rho", "dy": 1, "dtheta": 0},
+        "h": {"label": "the box's corner", "dx": 1, "dy": 1, "dtheta": 1}}}))
     out = tmp_path / "mt"
     p = run_cli("--task", str(task_file), "-N", "40", "--servo-hz", "2000", "--no-figures",
-                "--robust", "--out", str(out))
+                "--out", str(out))
     assert p.returncode == 0, p.stderr
     last, before = p.stdout.strip().splitlines()[-1], p.stdout.strip().splitlines()[-2]
     assert last.startswith("recommended: program recommended.csv")
-    assert last.endswith("in the task's 2 cases (verified)")
+    assert "in the task's 2 cases (verified)" in last
+    assert last.endswith("climbs: searched, not proven)")
     s = yaml.safe_load((out / "summary.yaml").read_text())["recommended"]
     # the box searched against the very plan handed out: its line says what its summary holds
     box = s["robustness"]
-    assert box["samples"] == 256 and set(box["cases"]) == {"a", "d"}
-    assert box["safe"] == (box["worst"]["ratio"] <= 1.0 and box["worst"]["exact"]["peak_ratio"]
-                           <= 1.0 and box["worst"]["exact"]["later_bound_ratio"] <= 1.0)
-    assert before.startswith("misalignment box: " + ("no sample" if box["safe"] else "NOT safe"))
+    assert box["samples"] == 256 and set(box["cases"]) == {"d", "h"}
+    assert box["safe"] and box["worst"]["ratio"] <= 1.0
+    assert box["worst"]["exact"]["peak_ratio"] <= 1.0
+    assert box["worst"]["exact"]["later_bound_ratio"] <= 1.0
+    assert before.startswith("misalignment box: no sample")
     assert f"worst found {box['worst']['ratio']:.3f}" in before
+    assert f"at most {box['worst']['ratio']:.3f} over the misalignment box" in last
+    chosen = [step for step in s["robust_steps"] if step.get("handed_out")]
+    assert len(chosen) == 1 and chosen[0]["cycle_s"] == pytest.approx(s["cycle_s"], rel=1e-12)
     assert s["verdict"] == "safe" and s["worst_ratio"] <= 1.0 and s["servo_hz"] == 2000
     with (out / "recommended.csv").open() as fh:
         rows = np.array([[float(v) for v in r] for r in list(csv.reader(fh))[1:]])

@@ -257,6 +257,7 @@ def test_robust_plan_hands_out_a_plan_the_exact_simulation_finds_safe_where_the_
     safe_ones = [s["cycle_s"] for s in taken[1:] if s["verdict"] == "safe"
                  and s["worst_ratio"] <= 1.0]
     assert robust.strategy.cycle_s == min(safe_ones)
+    assert [s["cycle_s"] for s in taken if s.get("handed_out")] == [robust.strategy.cycle_s]
     first_worst = search_contact(ContactChecker(one, task, first), box, "first", exact=False,
                                  **kw).worst.points[0]
     assert exact_check(one, task, first_worst, robust.strategy).cases[0].status == "safe"

@@ -173,7 +173,7 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
         raise InputError(f"--robust: the task's cases are all shallower than the box's deepest "
                          f"point ({d[0]:g}, {d[1]:g}, {d[2]:g}) (chamfer end "
                          f"{deepest.chamfer_end * 1e6:.3f} µm): a plan for them speeds up while "
-                         f"it is still on the chamfer; add it as a case")
+                         f"it is still on the chamfer; add it as a case, or --cases-only")
 
     def search(s: Strategy) -> ContactSearch:
         return search_contact(ContactChecker(task, problem, s), box, s.name, samples,
@@ -186,6 +186,7 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
               "cycle_s": float(plan.strategy.cycle_s), "verdict": plan.verdict.status,
               "worst_ratio": found.worst_ratio, "exceed": found.exceed}]
     if found.safe:
+        taken[0]["handed_out"] = True
         return replace(plan, box=found.summary()), found, taken
     first = found.worst_ratio
     families = {
@@ -213,6 +214,9 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
                           "verdict": verdict.status, "worst_ratio": last.worst_ratio,
                           "exceed": last.exceed})
             if verdict.safe and last.safe:
+                for step in taken:
+                    step.pop("handed_out", None)
+                taken[-1]["handed_out"] = True
                 best = (s, verdict, last, family)
                 break
     if best is None:
