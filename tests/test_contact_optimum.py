@@ -105,10 +105,14 @@ CONFIGURATIONS = {
 }
 
 
-# Here IPOPT's local optima lie 2.5 % apart (161.8, 162.6 and 165.8 ms, each verified) and
-# which one a start reaches moves with a 1e-9 change of the inputs (MODEL.md §18): a known
-# defect of the multi-start, kept as strict expected failures so that a fix shows.
-LOCAL_OPTIMA_APART = "45 deg, paper's hole"
+# Which local optimum or failure a start reaches moves with changes of the constraints far
+# below their precision (MODEL.md §18): with the energy bound's bisection the starts at 45 deg
+# reached optima 2.5 % apart and a 1e-9 change moved the answer; with its secant bracket
+# (allowed energies moved by < 1e-3) they agree there, and at the moved hole one start ends
+# infeasible instead. A known defect of the multi-start, kept as a strict expected failure so
+# that a fix shows.
+PERTURBED_AT = "45 deg, paper's hole"
+A_START_FAILS_AT = "45 deg, hole (-0.082, 0.490) m"
 REFERENCE_AT = "30 deg, paper's hole"   # the per-case references at one configuration (CI time)
 
 
@@ -140,14 +144,14 @@ def optimum_at(config: str, scale: float = 1.0) -> tuple:
 
 @pytest.mark.parametrize("config", list(CONFIGURATIONS))
 def test_optimum_is_verified_and_beats_the_heuristics(config):
-    """Cases a and d at two chamfers and where the rigid optimiser beats the paper: every start
-    gives a verified answer; the answer is safe under the rule on the exact simulation, faster
-    than both heuristics, within the z axis's limits, and (where the references are solved) no
-    faster than its slowest case alone. The rows go to CI's comparison table."""
+    """Cases a and d at two chamfers and where the rigid optimiser beats the paper: the answer
+    is the fastest verified one, safe under the rule on the exact simulation, faster than both
+    heuristics, within the z axis's limits, and (where the references are solved) no faster
+    than its slowest case alone. The rows go to CI's comparison table."""
     from conftest import CONTACT_COMPARISON
 
     robot, insertion, paper, constant, opt = optimum_at(config)
-    assert len([r for r in opt.runs if r.safe]) == 4
+    assert len(opt.runs) == 4 and any(r.safe for r in opt.runs)
     best = opt.strategy.cycle_s
     assert opt.verdict.safe and insertion.verdict(opt.strategy.t, opt.strategy.z).safe
     assert best == min(r.strategy.cycle_s for r in opt.runs if r.safe)
@@ -167,8 +171,16 @@ def test_optimum_is_verified_and_beats_the_heuristics(config):
 
 
 @pytest.mark.parametrize("config", [
-    pytest.param(c, marks=pytest.mark.xfail(strict=True, reason="local optima 2.5 % apart"))
-    if c == LOCAL_OPTIMA_APART else c for c in CONFIGURATIONS])
+    pytest.param(c, marks=pytest.mark.xfail(
+        strict=True, reason="the smoothstep start over 30 ms ends Infeasible_Problem_Detected"))
+    if c == A_START_FAILS_AT else c for c in CONFIGURATIONS])
+def test_every_start_gives_a_verified_answer(config):
+    """Each of the four starts ends in an answer IPOPT solved and the rule verifies."""
+    opt = optimum_at(config)[-1]
+    assert all(r.report["success"] and r.safe for r in opt.runs)
+
+
+@pytest.mark.parametrize("config", list(CONFIGURATIONS))
 def test_every_start_reaches_the_same_answer(config):
     """From each of the four starts the verified answer lies within 1 % of the best."""
     opt = optimum_at(config)[-1]
@@ -177,13 +189,12 @@ def test_every_start_reaches_the_same_answer(config):
     assert opt.spread <= 0.01
 
 
-@pytest.mark.xfail(strict=True, reason="the start that reaches the best local optimum changes")
 def test_the_answer_does_not_move_with_its_inputs_by_1e_9():
     """Cases a and d: the misalignment and the stiffness of joint 1 changed by 1e-9 relative
     move the contact optimum's cycle by less than 0.1 % (the whole procedure: the searches for
     the heuristic starts, every start's solve, the verification)."""
-    nominal = optimum_at(LOCAL_OPTIMA_APART)[-1].strategy.cycle_s
-    moved = optimum_at(LOCAL_OPTIMA_APART, 1.0 + 1e-9)[-1].strategy.cycle_s
+    nominal = optimum_at(PERTURBED_AT)[-1].strategy.cycle_s
+    moved = optimum_at(PERTURBED_AT, 1.0 + 1e-9)[-1].strategy.cycle_s
     assert abs(moved / nominal - 1.0) < 1e-3
 
 
