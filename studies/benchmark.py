@@ -11,8 +11,9 @@ Side by side, in one run, for the default task and three moved holes (MODEL.md �
 paper by 12 %, and (0.05, 0.26) m, where the baseline is optimal):
 
 - the main command, `python -m studies.min_time --chamfer 45`, timed from process start to
-  files written as a subprocess (a moved hole as a robot file with its θ0), as it is, with
-  --no-contact and with --no-contact --no-figures;
+  files written as a subprocess (a moved hole as a robot file with its θ0), its paper part
+  (--no-recommended), with --no-contact and with --no-contact --no-figures (the whole
+  command, with the recommended plan safe over the box, is timed by --cycle);
 - its parts in this process, for each N: the baseline, the NLP build and the solve with each
   solver (iterations, T*, and T* against IPOPT's), the verification of every reported profile
   by DOP853, and the contact check of every distinct profile.
@@ -59,7 +60,7 @@ HOLES = {
     "near": {"hole.elbow": 1, "hole.x_m": 0.05, "hole.y_m": 0.26},
 }
 COMMAND = [sys.executable, "-m", "studies.min_time", "--chamfer", "45", "--quiet"]
-VARIANTS = {"as is": [], "--no-contact": ["--no-contact"],
+VARIANTS = {"--no-recommended": ["--no-recommended"], "--no-contact": ["--no-contact"],
             "--no-contact --no-figures": ["--no-contact", "--no-figures"]}
 
 
@@ -275,7 +276,9 @@ def cycle_benchmark(repeats: int, say: Progress) -> int:
             rows.setdefault(name, []).append(value)
         with tempfile.TemporaryDirectory() as folder:
             for name, command in (("studies.cycle s", ["studies.cycle"]),
-                                  ("studies.min_time with the recommended plan s",
+                                  ("studies.min_time --cases-only s",
+                                   ["studies.min_time", "--chamfer", "45", "--cases-only"]),
+                                  ("studies.min_time (safe over the box) s",
                                    ["studies.min_time", "--chamfer", "45"])):
                 say(f"{name}, run {k + 1}")
                 t0 = time.perf_counter()
