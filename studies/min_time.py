@@ -2,6 +2,7 @@
 
     python -m studies.min_time --chamfer 45 [--task FILE] [--robot FILE] [-N 100]
                                [--signs all] [--dynamics linearised|nonlinear] [--out DIR]
+                               [--servo-hz HZ] [--cases-only] [--no-recommended]
                                [--no-figures] [--no-contact]
 
 Plans the paper's baseline (step responses, min-curve, constant speed), solves the
@@ -9,8 +10,11 @@ minimum-time optimal control problem from it with IPOPT, verifies every reported
 re-simulating all cases with an independent integrator (DOP853) on a grid 10x finer than the
 samples, validates every profile under the compliant contact, prints the comparison and
 writes summary.yaml, profiles.csv, loads.csv and two figures (--no-figures: not the
-figures; --no-contact: without the contact validation). Exit status: 0 done, 2 bad input,
-3 infeasible.
+figures; --no-contact: without the contact validation). Then the recommended plan: the
+fastest insertion the safety rule verifies in the task's cases, searched over the whole
+misalignment box and slowed until the search finds nothing over the allowable
+(recommended.csv, box_samples.csv, fig_box_peaks.png; --cases-only: verified in the task's
+cases alone). Exit status: 0 done, 2 bad input, 3 infeasible.
 """
 
 from __future__ import annotations
@@ -46,7 +50,14 @@ from studies._cli import (
     staged_output,
     task_arguments,
 )
-from studies._reports import plot_allowable, print_cycle_table, pyplot, write_cycle_outputs
+from studies._reports import (
+    plot_allowable,
+    plot_map,
+    print_cycle_table,
+    pyplot,
+    write_cycle_outputs,
+    write_samples,
+)
 
 if TYPE_CHECKING:
     from ocp.contact_plan.validation import ContactValidation
@@ -335,6 +346,16 @@ def main(argv: list[str] | None = None) -> int:
                 data["recommended"]["robust_steps"] = steps
             write_recommended(out / "recommended.csv", recommended)
             files.append("recommended.csv")
+            if robustness is not None:
+                from ocp.problem.misalignments import signed
+
+                write_samples(out / "box_samples.csv", robustness)
+                files.append("box_samples.csv")
+                if not args.no_figures:
+                    marks = np.array([signed(c) for c in cases])
+                    plot_map(out / "fig_box_peaks.png", robustness, robustness.box, marks,
+                             [c.name for c in cases])
+                    files.append("fig_box_peaks.png")
         (out / "summary.yaml").write_text(yaml.safe_dump(data, sort_keys=False,
                                                          allow_unicode=True))
         write_profiles(out / "profiles.csv", profiles)

@@ -27,9 +27,7 @@ fig_peak_histogram.png. Exit status: 0 done, 2 bad input, 3 infeasible.
 from __future__ import annotations
 
 import argparse
-import csv
 import time
-from pathlib import Path
 
 import numpy as np
 import yaml
@@ -54,7 +52,7 @@ from ocp.problem.task import load_task
 from ocp.rigid_plan.baseline import plan_baseline
 from ocp.rigid_plan.robustness import rigid_claim, robust_rigid_plan
 from studies._cli import Progress, common_arguments, run, staged_output, task_arguments
-from studies._reports import pyplot
+from studies._reports import plot_histogram, plot_map, write_samples
 
 PLANS = ("paper-safe", "constant", "contact-optimum")
 
@@ -191,68 +189,6 @@ def report(summary: dict, found: ContactSearch) -> None:
               f"{ex['cycle_eight_s'] * 1e3:.3f} → {ex['cycle_robust_s'] * 1e3:.3f} ms "
               f"({ex['cost']:+.2%}); {ex['reason']}; final plan on its cases: "
               f"{ex['final_verdict_on_its_cases']}")
-
-
-def write_samples(path: Path, found: ContactSearch) -> None:
-    s = found.samples
-    with path.open("w", newline="") as fh:
-        out = csv.writer(fh)
-        out.writerow(["dx_m", "dy_m", "dtheta_rad", *(f"peak {r}" for r in found.rows),
-                      "energy_J", "later_bound_ratio", "ratio"])
-        for k in range(len(s.points)):
-            out.writerow([f"{v:.9g}" for v in (*s.points[k], *s.rows[k], s.energy[k],
-                                                 s.bound[k], s.ratio[k])])
-
-
-def plot_map(path: Path, found: ContactSearch, box: MisalignmentBox, marks: np.ndarray,
-             names: list[str]) -> None:
-    """The sampled ratio over (dx, dy) in three slabs of dθz, the task's cases marked."""
-    plt = pyplot()
-    s = found.samples
-    edges = np.linspace(box.lower[2], box.upper[2], 4)
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4), sharey=True)
-    vmax = max(1.0, float(s.ratio.max()))
-    for j, ax in enumerate(axes):
-        pick = (s.points[:, 2] >= edges[j]) & (s.points[:, 2] <= edges[j + 1])
-        sc = ax.scatter(s.points[pick, 0] * 1e6, s.points[pick, 1] * 1e6, c=s.ratio[pick],
-                        vmin=0.0, vmax=vmax, cmap="viridis", s=30)
-        over = pick & (s.ratio > 1.0)
-        ax.scatter(s.points[over, 0] * 1e6, s.points[over, 1] * 1e6, facecolors="none",
-                   edgecolors="red", s=80, label="> allowable")
-        inside = (marks[:, 2] >= edges[j]) & (marks[:, 2] <= edges[j + 1])
-        for m, n in zip(marks[inside], np.array(names)[inside]):
-            ax.plot(m[0] * 1e6, m[1] * 1e6, "k+", ms=10)
-            ax.annotate(n, (m[0] * 1e6, m[1] * 1e6), textcoords="offset points", xytext=(4, 4))
-        w = found.worst.points[0]
-        if edges[j] <= w[2] <= edges[j + 1]:
-            ax.plot(w[0] * 1e6, w[1] * 1e6, "r*", ms=14, label="worst found")
-        ax.set_title(f"dθz in [{edges[j] * 1e3:.3f}, {edges[j + 1] * 1e3:.3f}] mrad")
-        ax.set_xlabel("dx [µm]")
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("dy [µm]")
-    axes[0].legend(loc="lower left", fontsize=8)
-    fig.colorbar(sc, ax=axes, label="peak load / allowable (safety rule)")
-    fig.suptitle(f"{found.plan}: the misalignment box in the compliant contact", fontsize=10)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_histogram(path: Path, found: ContactSearch) -> None:
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    ax.hist(found.samples.ratio, bins=30, color="0.6")
-    for n, r in zip(found.case_names, found.cases.ratio):
-        ax.axvline(r, color="tab:blue", lw=0.8)
-        ax.annotate(n, (r, ax.get_ylim()[1] * 0.95), ha="center", fontsize=8)
-    ax.axvline(1.0, color="red", ls="--", label="allowable")
-    ax.set_xlabel("peak load / allowable (safety rule)")
-    ax.set_ylabel("samples")
-    ax.set_title(f"{found.plan}\n{len(found.samples.ratio)} Sobol points, the task's cases marked",
-                 fontsize=9)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 if __name__ == "__main__":

@@ -420,6 +420,11 @@ def test_cli_hands_out_the_recommended_plan(tmp_path):
     assert before.startswith("misalignment box: no sample")
     assert f"worst found {box['worst']['ratio']:.3f}" in before
     assert f"at most {box['worst']['ratio']:.3f} over the misalignment box" in last
+    with (out / "box_samples.csv").open() as fh:
+        sampled = list(csv.DictReader(fh))
+    assert len(sampled) == 256
+    assert max(float(r["ratio"]) for r in sampled) == pytest.approx(
+        box["ratio_quantiles"]["max"], rel=1e-8)
     chosen = [step for step in s["robust_steps"] if step.get("handed_out")]
     assert len(chosen) == 1 and chosen[0]["cycle_s"] == pytest.approx(s["cycle_s"], rel=1e-12)
     assert s["verdict"] == "safe" and s["worst_ratio"] <= 1.0 and s["servo_hz"] == 2000
