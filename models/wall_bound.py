@@ -275,12 +275,20 @@ class WallBoundProblem:
         return self.rest_energy + lo * lo
 
 
+WARM_WIDTH = 0.03   # a warm start's bracket: the last one's ends moved this far apart (log t)
+
+
 def bounds(problems: list[WallBoundProblem], energies, rounds: int = 40,
-           precision: float = 1e-7) -> list[WallBound]:
+           precision: float = 1e-7, warm: dict | None = None) -> list[WallBound]:
     """`WallBoundProblem.bound` of each problem at its energy, all subproblems of all
     problems in the same mapped calls. A problem's bracket is widened and narrowed until
     every one of its own subproblems is within `precision` (and no longer), so each answer
-    is the one its problem gives alone, whatever it is batched with."""
+    is the one its problem gives alone, whatever it is batched with.
+
+    `warm` (one problem only): a dict that keeps the brackets and minimisers of the last
+    call; a next call whose problem has the same subproblems starts from them, widened by
+    WARM_WIDTH, instead of from the rest (for a sequence of nearby points, such as a local
+    search's: still an upper bound to `precision`, but one that depends on the sequence)."""
     energies = np.asarray(energies, float)
     values = np.array([np.abs(p.loads_at(p.rest)) for p in problems]).reshape(len(problems), 7)
     above = [i for i, p in enumerate(problems) if energies[i] > p.rest_energy]
@@ -299,9 +307,16 @@ def bounds(problems: list[WallBoundProblem], energies, rounds: int = 40,
         curvature = np.einsum("ki,kij,kj->k", slope, np.linalg.inv(H), slope)
         rest_energy = np.array([problems[i].rest_energy for i in owner])
         t_mid = np.sqrt(2.0 * (E - rest_energy) / np.maximum(curvature, 1e-300))
-        lo, hi = t_mid / 2.0, t_mid * 2.0
-        d_lo = _minimise(rest, lo, w, q)
-        d_hi = _minimise(d_lo, hi, w, q)
+        signature = (w != 0.0).tobytes() + load.tobytes()
+        if warm is not None and len(problems) == 1 and warm.get("signature") == signature:
+            lo = warm["lo"] * np.exp(-WARM_WIDTH)
+            hi = warm["hi"] * np.exp(WARM_WIDTH)
+            d_lo = _minimise(warm["d_lo"], lo, w, q)
+            d_hi = _minimise(warm["d_hi"], hi, w, q)
+        else:
+            lo, hi = t_mid / 2.0, t_mid * 2.0
+            d_lo = _minimise(rest, lo, w, q)
+            d_hi = _minimise(d_lo, hi, w, q)
 
         def per_problem(flags: np.ndarray) -> np.ndarray:
             """Rows whose problem has any flagged row."""
@@ -361,6 +376,8 @@ def bounds(problems: list[WallBoundProblem], energies, rounds: int = 40,
                     value[~below & inside], d[~below & inside]
             bisect[rows] = (x_hi[rows] - x_lo[rows]) > 0.5 * width
         lo, hi = np.exp(x_lo), np.exp(x_hi)
+        if warm is not None and len(problems) == 1:
+            warm.update(signature=signature, lo=lo, hi=hi, d_lo=d_lo, d_hi=d_hi)
         upper = _value(d_hi, hi, w, q)[2]     # ≥ the maximum: hi ≥ the dual's root
         np.maximum.at(values, (owner, load), upper)
     return [p._finish(e, v) for p, e, v in zip(problems, energies, values)]

@@ -15,9 +15,11 @@ from models.contact_stepper import ContactStepper
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.recommended import Recommendation, robust_plan, slowed, whole_motion
 from ocp.contact_plan.robustness import (
+    BOUND_PRECISION,
     ContactChecker,
     ContactSearch,
     Peaks,
+    climb,
     exact_check,
     robust_strategy,
     search_contact,
@@ -274,3 +276,21 @@ def test_robust_plan_refuses_cases_shallower_than_the_box(model, task, cases, in
     plan = Recommendation(fast, None, None, fast, fast.contact_speed, fast.t, fast.z)
     with pytest.raises(InputError, match=r"--robust: .*box's deepest point"):
         robust_plan(one, task, plan_baseline(model, [cases[1]]), plan, MisalignmentBox.of(task))
+
+
+def test_a_climb_is_the_same_whatever_ran_before_and_its_warm_bounds_match_cold_ones(
+        insertion, task, fast):
+    """Within a climb each point's energy bound starts from the last point's: its value
+    agrees with the bound solved from the rest to the box's precision, and the same climb
+    run twice, with another climb between, gives the same numbers."""
+    checker = ContactChecker(insertion, task, fast)
+    box = MisalignmentBox.of(task)
+    start = np.array([0.4 * task.d, -0.6 * task.d, 0.1 * task.dtheta])
+    first = climb(checker, box, start, 12)
+    climb(checker, box, -start, 12)
+    again = climb(checker, box, start, 12)
+    np.testing.assert_array_equal(first[0], again[0])
+    assert first[1:] == again[1:]
+    assert checker.warm is None                    # outside a climb: no warm start
+    cold = checker.ratio(first[0])
+    assert abs(first[1] - cold) <= 2 * BOUND_PRECISION * cold

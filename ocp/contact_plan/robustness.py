@@ -95,17 +95,21 @@ class ContactChecker:
         self.deepest = deepest_case(problem, task.cases)
         self.end = float(strategy.crossing_s) if self.deepest in task.cases else \
             task.crossing_time(strategy.t, strategy.z, self.deepest.chamfer_end)
+        self.warm: dict | None = None   # within a climb: the last point's bound, a start
         self.evaluations = 0
 
     def z(self, t: np.ndarray) -> np.ndarray:
         return np.interp(t, self.strategy.t, self.strategy.z)
 
     def bound_ratios(self, cases: list[Case], energy: np.ndarray) -> np.ndarray:
-        """Each case's later bound / allowable at its energy in the hole (all in one batch)."""
+        """Each case's later bound / allowable at its energy in the hole (all in one batch;
+        a single case warm-started from the last single case, see `climb`)."""
         rule = self.task.rule
         problems = [WallBoundProblem(c, rule.law, rule.compliance, rule.limits,
                                      self.task.model.robot.gripper_compliance) for c in cases]
-        return np.array([b.ratio for b in wall_bounds(problems, energy, precision=BOUND_PRECISION)])
+        warm = self.warm if len(cases) == 1 else None   # None outside a climb
+        return np.array([b.ratio for b in wall_bounds(problems, energy, precision=BOUND_PRECISION,
+                                                      warm=warm)])
 
     def _stack(self, cases: list[Case], size: int, bounds: bool) -> tuple[np.ndarray, ...]:
         """One stack through the stepper (padded to `size` by repeating its last case) and
@@ -251,24 +255,30 @@ class ContactSearch:
         }
 
 
-def climb(objective: Callable[[np.ndarray], float], box: MisalignmentBox, start: np.ndarray,
+def climb(checker: ContactChecker, box: MisalignmentBox, start: np.ndarray,
           evaluations: int) -> tuple[np.ndarray, float, int]:
-    """Bounded Nelder–Mead on −objective from `start`, in the box's unit coordinates; the
-    best point seen, its value, the evaluations spent."""
+    """Bounded Nelder–Mead on −ratio from `start`, in the box's unit coordinates; the best
+    point seen, its value, the evaluations spent. Each point's energy bound starts from the
+    last point's of the same climb (nearby: a few Newton steps instead of a solve from the
+    rest), so a climb's numbers depend on its own path only."""
+    checker.warm = {}
     seen: list[tuple[float, np.ndarray]] = []
 
     def f(u: np.ndarray) -> float:
         p = box.scaled(np.clip(u, 0.0, 1.0))
-        value = objective(p)
+        value = checker.ratio(p)
         seen.append((value, p))
         return -value
 
     u0 = box.unit(start)
     simplex = [u0] + [np.where(np.arange(3) == j, u0[j] + (0.1 if u0[j] <= 0.9 else -0.1), u0)
                       for j in range(3)]
-    minimize(f, u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * 3,
-             options={"maxfev": evaluations, "xatol": 1e-3, "fatol": 1e-4,
-                      "initial_simplex": np.array(simplex)})
+    try:
+        minimize(f, u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * 3,
+                 options={"maxfev": evaluations, "xatol": 1e-3, "fatol": 1e-4,
+                          "initial_simplex": np.array(simplex)})
+    finally:
+        checker.warm = None
     value, point = max(seen, key=lambda s: s[0])
     return point, value, len(seen)
 
@@ -281,7 +291,7 @@ def climbs_from(checker: ContactChecker, box: MisalignmentBox, starts: np.ndarra
     stepper_run(1, STEPS)                 # the one-case library, before any fork
     bound_functions()
     if workers == 1:
-        return [climb(checker.ratio, box, s, evaluations) for s in starts]
+        return [climb(checker, box, s, evaluations) for s in starts]
     _WORKER["checker"], _WORKER["box"] = checker, box
     context = multiprocessing.get_context("fork")
     with ProcessPoolExecutor(workers, mp_context=context) as pool:
@@ -291,7 +301,7 @@ def climbs_from(checker: ContactChecker, box: MisalignmentBox, starts: np.ndarra
 
 
 def _climb_in_worker(start: np.ndarray, evaluations: int) -> tuple[np.ndarray, float, int]:
-    return climb(_WORKER["checker"].ratio, _WORKER["box"], start, evaluations)
+    return climb(_WORKER["checker"], _WORKER["box"], start, evaluations)
 
 
 def search_contact(checker: ContactChecker, box: MisalignmentBox, plan: str = "",
