@@ -189,8 +189,10 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
         taken[0]["handed_out"] = True
         return replace(plan, box=found.summary()), found, taken
     first = found.worst_ratio
+    # slowed from the plan as optimised (not as resampled): each step is resampled anew
+    base = plan.optimum.strategy if plan.optimum is not None else plan.strategy
     families = {
-        "the plan played slower": (1.0, lambda x: slowed(task, plan.strategy, x), 1),
+        "the plan played slower": (1.0, lambda x: slowed(task, base, x), 1),
         "the paper's strategy made safe, capped lower": (
             plan.cap, lambda x: stop_and_cross_strategy(
                 task, speed_capped(baseline.min_curve, x, task.a_max, baseline.H)), -1),
