@@ -305,6 +305,8 @@ def main(argv: list[str] | None = None) -> int:
     robot_path = args.robot or DEFAULT_ROBOT
     model = ScaraModel(load_robot(robot_path))
     cases = build_cases(task)
+    if not (args.cases_only or args.no_contact or args.no_recommended):
+        check_box_depth(task, cases)
     b, r, checks, contact = solve(model, task, cases, args.N, args.dynamics == "linearised",
                                   args.dt_us / 1e6, say, contact_check=not args.no_contact)
     profiles = [b.min_curve, b.constant_speed, r.profile]
@@ -378,6 +380,20 @@ def main(argv: list[str] | None = None) -> int:
         if recommended is not None:
             print(recommended.instruction())
     return 0
+
+
+def check_box_depth(task: Task, cases: list[Case]) -> None:
+    """Refused before any work: a plan made safe over the box needs the task's cases to
+    reach the box's deepest point (`ocp.contact_plan.recommended.robust_plan`)."""
+    from ocp.problem.misalignments import deepest_case, signed
+
+    deepest = deepest_case(task, cases)
+    if deepest not in cases:
+        d = signed(deepest)
+        raise InputError(f"cases: all shallower than the misalignment box's deepest point "
+                         f"({d[0]:g}, {d[1]:g}, {d[2]:g}) (chamfer end "
+                         f"{deepest.chamfer_end * 1e6:.3f} µm), which the plan handed out must "
+                         f"be safe for; add it as a case, or --cases-only")
 
 
 def box_line(search) -> str:

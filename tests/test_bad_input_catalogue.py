@@ -193,6 +193,8 @@ CATALOGUE = {
                                 2, ["task.workspace.phi_deg", "400"]),
     # empty or degenerate case lists
     "task no cases": ("cases", [], task({"cases": {}}), 2, ["task.cases", "{}"]),
+    "task cases shallower than the box": ("min_time", [], task({"cases": {"a": {
+        "dx": 1, "dy": 0, "dtheta": 0}}}), 2, ["cases:", "deepest point", "--cases-only"]),
     "task case without misalignment": ("min_time", [], task({"cases": {"z": {"dx": 0, "dy": 0,
                                                                               "dtheta": 0}}}),
                                        2, ["task.cases.z", "no misalignment"]),
