@@ -160,8 +160,9 @@ class WallBoundProblem:
 
     Each subproblem max_Δ wᵀo(Δ) s.t. U(Δ) ≤ E is solved through its dual: for t > 0,
     Δ(t) = argmin U(Δ) − t wᵀo(Δ) (a strongly convex minimisation, by Newton's method), with
-    U(Δ(t)) and wᵀo(Δ(t)) both increasing in t; a bisection on t brackets U(Δ(t)) = E, and
-    the value at the bracket's upper end bounds the maximum from above. All subproblems of a
+    U(Δ(t)) and wᵀo(Δ(t)) both increasing in t; t is bracketed around U(Δ(t)) = E (`bounds`:
+    secant estimates probed at ± precision/2), and the value at the bracket's upper end
+    bounds the maximum from above. All subproblems of a
     bound, and of every problem given to `bounds` at once, share the mapped calls of one
     compiled Function; each problem's numbers are those it has alone."""
 
@@ -300,20 +301,20 @@ def bounds(problems: list[WallBoundProblem], energies, rounds: int = 40,
         rest = np.vstack([problems[i].rest for i in owner])
         E = energies[owner]
         n = len(owner)
-        H = _newton(rest, np.zeros(n), np.zeros((n, 8)), q)[2]
-        J = np.array([problems[i]._geometry(problems[i].rest)[1] for i in above])
-        J = J[np.searchsorted(above, owner)]
-        slope = np.einsum("ki,kij->kj", w, J)        # ∇(wᵀo) at the rest
-        curvature = np.einsum("ki,kij,kj->k", slope, np.linalg.inv(H), slope)
         rest_energy = np.array([problems[i].rest_energy for i in owner])
-        t_mid = np.sqrt(2.0 * (E - rest_energy) / np.maximum(curvature, 1e-300))
         signature = (w != 0.0).tobytes() + load.tobytes()
         if warm is not None and len(problems) == 1 and warm.get("signature") == signature:
             lo = warm["lo"] * np.exp(-WARM_WIDTH)
             hi = warm["hi"] * np.exp(WARM_WIDTH)
             d_lo = _minimise(warm["d_lo"], lo, w, q)
             d_hi = _minimise(warm["d_hi"], hi, w, q)
-        else:
+        else:    # from the rest: t where the quadratic model of U reaches E, bracketed ×4
+            H = _newton(rest, np.zeros(n), np.zeros((n, 8)), q)[2]
+            J = np.array([problems[i]._geometry(problems[i].rest)[1] for i in above])
+            J = J[np.searchsorted(above, owner)]
+            slope = np.einsum("ki,kij->kj", w, J)        # ∇(wᵀo) at the rest
+            curvature = np.einsum("ki,kij,kj->k", slope, np.linalg.inv(H), slope)
+            t_mid = np.sqrt(2.0 * (E - rest_energy) / np.maximum(curvature, 1e-300))
             lo, hi = t_mid / 2.0, t_mid * 2.0
             d_lo = _minimise(rest, lo, w, q)
             d_hi = _minimise(d_lo, hi, w, q)
