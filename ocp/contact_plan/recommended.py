@@ -223,7 +223,7 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
                 break
     if best is None:
         raise InfeasibleError(
-            f"--robust: no plan found safe over the misalignment box: the optimum of the "
+            f"recommended plan: none found safe over the misalignment box: the optimum of the "
             f"task's cases reaches {first:.3f} of the allowable there, and neither it played "
             f"slower nor the paper's strategy made safe with a lower cap gets within it in "
             f"{steps} steps")
