@@ -22,6 +22,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 FLAGS = ("-O2", "-shared", "-fPIC")
 
@@ -69,3 +70,46 @@ def compiled(functions: list[ca.Function], name: str,
     else:
         names = (library.with_suffix(".names")).read_text().split("\n")
     return [ca.external(n, str(library)) for n in names]
+
+
+class Columns:
+    """A Function of vectors evaluated at many points at once: `function` mapped over
+    `batch` points (its `shared` inputs the same for every point), called through CasADi's
+    buffer on numpy memory, batch by batch, so that nothing is copied through DMs.
+
+        Columns(f, shared=[2, 3])(X, U, p, r) -> [Y₀, …]   (X: (n, rows) one point a row;
+                                                       p, r: vectors; Y_k: (n, rows_k))
+    """
+
+    def __init__(self, function: ca.Function, shared: list[int], batch: int = 4096):
+        self.batch, self.shared = batch, list(shared)
+        mapped = function.map(f"{function.name()}_columns", "serial", batch, self.shared, [])
+        self.buffer, self.run = mapped.buffer()
+        self.sizes = [function.size1_out(k) for k in range(function.n_out())]
+        self.inputs = function.n_in()
+
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        B = self.batch
+        n = len(next(a for k, a in enumerate(args) if k not in self.shared))
+        padded = -(-n // B) * B
+        kept = []          # the buffer holds pointers: keep what they point to alive
+        columns = {}
+        for k, a in enumerate(args):
+            a = np.ascontiguousarray(a, dtype=float)
+            if k in self.shared:
+                a = a.ravel().copy()
+                self.buffer.set_arg(k, memoryview(a))
+            else:
+                full = np.zeros((padded, a.shape[1]))
+                full[:n] = a
+                full[n:] = a[-1]          # padding repeats the last point (finite values)
+                columns[k] = full
+            kept.append(a)
+        out = [np.empty((padded, size)) for size in self.sizes]
+        for start in range(0, padded, B):
+            for k, full in columns.items():
+                self.buffer.set_arg(k, memoryview(full[start:start + B]))
+            for j, res in enumerate(out):
+                self.buffer.set_res(j, memoryview(res[start:start + B]))
+            self.run()
+        return [res[:n] for res in out]

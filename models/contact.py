@@ -37,6 +37,7 @@ bounds every later load (`models.wall_bound`).
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
 import re
 from concurrent.futures import ProcessPoolExecutor
@@ -45,7 +46,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from models.compiled import Columns, compiled
 from models.errors import InputError, SimulationError
+from models.lagrangian import INERTIAL, SYMBOLIC
 from models.peg_hole import MisalignedPeg, corner_excursion
 from models.scara import ScaraModel
 from models.simulation import state_scale
@@ -210,32 +213,61 @@ def wall_energy(peg: MisalignedPeg, law: ContactLaw, gripper: float = 0.0) -> ca
 
 @dataclass(frozen=True)
 class ContactFunctions:
-    """CasADi Functions of one case of the robot in the hole, built once.
-
-    ode(x, u) -> ẋ of the robot pressed by the hole, u = [z, ż] the commanded insertion;
-    forces(x, u) -> the outputs of `contact_loads` at the robot's deflection;
-    energy(x) -> the arm's kinetic and spring energy plus the walls' potential."""
+    """CasADi Functions of the robot in the hole (`exact_functions`): u = [z, ż] the
+    commanded insertion, p a case's law parameters, r the robot's numbers."""
 
     ode: ca.Function
     forces: ca.Function
     energy: ca.Function
 
+    def __post_init__(self) -> None:
+        # at every sample of a simulation at once, on numpy memory
+        object.__setattr__(self, "forces_at", Columns(self.forces, shared=[2, 3]))
+        object.__setattr__(self, "energy_at", Columns(self.energy, shared=[1, 2]))
 
-def contact_functions(model: ScaraModel, peg: MisalignedPeg, law: ContactLaw,
-                      linear: bool = False, smooth: float | None = None) -> ContactFunctions:
-    x = ca.SX.sym("x", 6)
-    u = ca.SX.sym("u", 2)
-    J0 = ca.DM(model.J0)
-    gripper = model.robot.gripper_compliance
-    out = contact_loads(peg, law, smooth, gripper)(J0 @ x[:3], J0 @ x[3:], u)
-    base = model.ode_linear if linear else model.ode_contact
-    ode = ca.Function(f"contact_ode_{peg.name}", [x, u], [base(x, out[Outputs.w])], ["x", "u"],
-                      ["xdot"])
-    forces = ca.Function(f"contact_forces_{peg.name}", [x, u], [out], ["x", "u"], ["forces"])
-    arm = model.energy_linear if linear else model.energy
-    energy = ca.Function(f"contact_energy_{peg.name}", [x],
-                         [arm(x) + wall_energy(peg, law, gripper)(J0 @ x[:3])])
-    return ContactFunctions(ode=ode, forces=forces, energy=energy)
+
+def exact_parameters(model: ScaraModel) -> np.ndarray:
+    """A robot as the numbers of `exact_functions`: θ0, the inertial parameters P, then K, C,
+    J_H(θ0) and M(θ0) column by column."""
+    matrices = [np.asarray(A).ravel(order="F") for A in (model.K, model.C, model.J0, model.M0)]
+    return np.concatenate([model.theta0, model.P, *matrices])
+
+
+@functools.cache
+def exact_functions(linear: bool = False) -> ContactFunctions:
+    """The robot in the hole for any robot and any case, compiled once (`models.compiled`):
+
+        ode(x, u, p, r) -> ẋ,  forces(x, u, p, r) -> the outputs of `Outputs`,
+        energy(x, p, r) -> the arm's kinetic and spring energy plus the walls' potential,
+
+    with p = `law_parameters` of the case and r = `exact_parameters` of the robot. The robot
+    is `ScaraModel.ode_contact` (the nonlinear arm, the contact acting through J_H(θ0)ᵀ) or,
+    `linear`, `ode_linear`; the library holds the ode's Jacobian for CVODES."""
+    x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 2)
+    p, r = ca.SX.sym("p", len(PARAMETERS)), ca.SX.sym("r", 3 + len(INERTIAL) + 36)
+    theta0, P = r[:3], r[3:3 + len(INERTIAL)]
+    K, C, J0, M0 = (ca.reshape(r[3 + len(INERTIAL) + 9 * k:3 + len(INERTIAL) + 9 * (k + 1)], 3, 3)
+                    for k in range(4))
+    q, dq = x[:3], x[3:]
+    out = LAW["loads"](J0 @ q, J0 @ dq, u, p)
+    spring = J0.T @ out[Outputs.w] - K @ q - C @ dq
+    if linear:
+        ddq = ca.solve(M0, spring)
+        arm = 0.5 * ca.dot(dq, M0 @ dq) + 0.5 * ca.dot(q, K @ q)
+    else:
+        theta = theta0 + q
+        ddq = ca.solve(SYMBOLIC["mass_matrix"](theta, P), spring - SYMBOLIC["coriolis"](theta, dq, P))
+        arm = SYMBOLIC["kinetic_energy"](theta, dq, P) + 0.5 * ca.dot(q, K @ q)
+    tag = "linear" if linear else "nonlinear"
+    ode = ca.Function(f"contact_ode_{tag}", [x, u, p, r], [ca.vertcat(dq, ddq)],
+                      ["x", "u", "p", "r"], ["xdot"])
+    forces = ca.Function(f"contact_forces_{tag}", [x, u, p, r], [out], ["x", "u", "p", "r"],
+                         ["forces"])
+    energy = ca.Function(f"contact_energy_{tag}", [x, p, r],
+                         [arm + LAW["wall_energy"](J0 @ q, p)], ["x", "p", "r"], ["E"])
+    loaded = compiled([ode, forces, energy], f"contact_exact_{tag}",
+                      derived=lambda: [ode.jacobian()])
+    return ContactFunctions(*loaded[:3])
 
 
 @dataclass
@@ -349,9 +381,11 @@ def simulate_contact(model: ScaraModel, cases: list[MisalignedPeg], law: Contact
     u = ca.vertcat(zt, ca.jacobian(zt, tau))
     S = ca.DM(state_scale(model))
 
+    f, r = exact_functions(linear), exact_parameters(model)
+
     def one(c: MisalignedPeg) -> ContactResponse:
-        f = contact_functions(model, c, law, linear)
-        dae = {"t": tau, "x": X, "ode": f.ode(S * X, u) / S}
+        p = law_parameters(c, law, model.robot.gripper_compliance)
+        dae = {"t": tau, "x": X, "ode": f.ode(S * X, u, ca.DM(p), ca.DM(r)) / S}
         options = {"reltol": reltol, "abstol": 1e-13 * reltol / 1e-11, "max_num_steps": 10**7}
         sim = ca.integrator(f"contact_{c.name}", "cvodes", dae, grid[0], list(grid[1:]), options)
         try:
@@ -362,9 +396,8 @@ def simulate_contact(model: ScaraModel, cases: list[MisalignedPeg], law: Contact
         x = np.vstack([np.zeros(6), result["xf"].full().T * np.asarray(S).ravel()])
         zs = np.interp(grid, knots, values)
         zdots = _slopes(knots, values, grid)
-        # a Function called on n columns evaluates them all (no map to build per call)
-        F = f.forces(x.T, np.vstack([zs, zdots])).full().T
-        E = f.energy(x.T).full().ravel()
+        F = f.forces_at(x, np.column_stack([zs, zdots]), p, r)[0]
+        E = f.energy_at(x, p, r)[0].ravel()
         return ContactResponse(
             case=c, t=grid, z=zs, x=x, w=F[:, Outputs.w], reaction=F[:, Outputs.reaction],
             normal=F[:, Outputs.normal], lateral=F[:, Outputs.lateral],

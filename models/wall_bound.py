@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from models.compiled import cache_dir, compiled
+from models.compiled import Columns, cache_dir, compiled
 from models.contact import _SIDE_AXES, LAW, PARAMETERS, ContactLaw, LoadLimits, law_parameters
 from models.peg_hole import MisalignedPeg, corner_excursion
 
@@ -68,9 +68,9 @@ def bound_functions() -> tuple[ca.Function, ca.Function, ca.Function]:
 
 
 @functools.cache
-def mapped(which: int, n: int) -> ca.Function:
-    """`bound_functions()[which]` over n rows (one Function per size, built once)."""
-    return bound_functions()[which].map(n)
+def mapped(which: int, n: int) -> Columns:
+    """`bound_functions()[which]` over n rows at once (one per size, built once)."""
+    return Columns(bound_functions()[which], shared=[], batch=n)
 
 
 def _padded(n: int) -> int:
@@ -92,8 +92,9 @@ def _rows(which: int, delta: np.ndarray, t: np.ndarray, w: np.ndarray, q: np.nda
     rows[:n] = np.c_[delta, t, w, q]
     rows[n:] = rows[0]
     k = len(PARAMETERS)
-    return mapped(which, size)(rows[:, :3].T, rows[:, 3][None], rows[:, 4:12].T,
-                                rows[:, 12:12 + k].T, rows[:, 12 + k:].T).full()[:, :n]
+    out = mapped(which, size)(rows[:, :3], rows[:, 3:4], rows[:, 4:12], rows[:, 12:12 + k],
+                              rows[:, 12 + k:])[0]
+    return out[:n].T
 
 
 def _newton(delta: np.ndarray, t: np.ndarray, w: np.ndarray, q: np.ndarray
