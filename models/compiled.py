@@ -113,3 +113,32 @@ class Columns:
                 self.buffer.set_res(j, memoryview(res[start:start + B]))
             self.run()
         return [res[:n] for res in out]
+
+
+class Direct:
+    """A Function with dense inputs and outputs called on numpy memory through CasADi's
+    buffer: nothing is copied through DMs (for large outputs, a tenth of the call or more).
+
+        Direct(f)(a₀, a₁, …) -> [y₀, …]   (each y_k of f's output shape, Fortran order)
+    """
+
+    def __init__(self, function: ca.Function):
+        for k in range(function.n_out()):
+            if not function.sparsity_out(k).is_dense():
+                raise ValueError(f"{function.name()}: output {k} is not dense")
+        self.buffer, self.run = function.buffer()
+        self.sizes = [function.nnz_in(k) for k in range(function.n_in())]
+        self.shapes = [(function.size1_out(k), function.size2_out(k))
+                       for k in range(function.n_out())]
+
+    def __call__(self, *args: np.ndarray | float) -> list[np.ndarray]:
+        kept = [np.asarray(a, dtype=float).ravel(order="F").copy() for a in args]
+        for k, (a, size) in enumerate(zip(kept, self.sizes)):
+            if a.size != size:
+                raise ValueError(f"input {k}: {a.size} numbers, {size} expected")
+            self.buffer.set_arg(k, memoryview(a))
+        out = [np.empty(shape, order="F") for shape in self.shapes]
+        for j, res in enumerate(out):
+            self.buffer.set_res(j, memoryview(res.reshape(-1, order="F")))
+        self.run()
+        return out

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from models.compiled import Direct
 from models.contact import law_parameters
 from models.contact_stepper import (
     ROWS,
@@ -77,6 +78,7 @@ class Shooting(ca.Callback):
         self.T_ref, self.K = T_ref, coefficients
         n = len(task.cases)
         self.shoot = shooting(n, steps, coefficients, every)
+        self.direct = Direct(self.shoot)
         gripper = task.model.robot.gripper_compliance
         P = np.column_stack([law_parameters(c, task.law, gripper, smooth) for c in task.cases])
         self.args = [task.chamfer_end, P, robot_parameters(task.model),
@@ -104,8 +106,7 @@ class Shooting(ca.Callback):
         x = np.asarray(x, float).ravel()
         if self._last is None or self._last[0] != x.tobytes():
             c = np.r_[0.0, x[:-1], 1.0]
-            rows, rows_x, energy, energy_x = (a.full() for a in self.shoot(
-                c, x[-1] * self.T_ref, *self.args))
+            rows, rows_x, energy, energy_x = self.direct(c, x[-1] * self.T_ref, *self.args)
             K = self.K
             n, cases = K + 1, self.n_cases
             # rows_x per step ordered (row, direction, case): to (row, case, step) by direction
