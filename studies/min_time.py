@@ -89,6 +89,10 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--servo-hz", type=float, default=None,
                         help="resample the recommended plan at this servo rate (verified again "
                              "as sampled); default: 10 kHz samples")
+    parser.add_argument("--reference", action="store_true",
+                        help="beside the recommended plan, each case's own contact-consistent "
+                             "optimum and the ratio of the plan's cycle to the slowest "
+                             "(half a minute more; python -m studies.cycle always reports it)")
     parser.add_argument("--cases-only", action="store_true",
                         help="hand out the fastest plan verified on the task's cases alone, "
                              "without searching the misalignment box (by default the plan "
@@ -318,7 +322,8 @@ def main(argv: list[str] | None = None) -> int:
         from ocp.contact_plan.recommended import recommended_plan
 
         insertion = InsertionTask.of(model, task, cases)
-        recommended = recommended_plan(insertion, b, args.servo_hz, say)
+        recommended = recommended_plan(insertion, b, args.servo_hz, say,
+                                       reference=args.reference)
     robustness = steps = None
     if recommended is not None and not args.cases_only:
         from ocp.contact_plan.recommended import robust_plan
@@ -377,6 +382,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"robust plan: {recommended.basis}")
         if robustness is not None:
             print(box_line(robustness))
+        optimum = recommended.optimum if recommended is not None else None
+        ref = optimum.reference if optimum is not None else None
+        if ref:
+            print(f"reference: the slowest case alone ({ref['slowest']}) needs "
+                  f"{ref['slowest_cycle_s'] * 1e3:.2f} ms; the optimum of the task's cases "
+                  f"takes {ref['ratio']:.3f} times that ({ref['what']})")
         if recommended is not None:
             print(recommended.instruction())
     return 0

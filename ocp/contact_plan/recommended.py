@@ -123,15 +123,16 @@ def resample(task: InsertionTask, s: Strategy, servo_hz: float) -> Strategy:
 
 
 def recommended_plan(task: InsertionTask, baseline: Baseline, servo_hz: float | None = None,
-                     say: Callable[[str], None] = lambda s: None) -> Recommendation:
+                     say: Callable[[str], None] = lambda s: None,
+                     reference: bool = True) -> Recommendation:
     """The fastest insertion the rule verifies (module docstring); InfeasibleError if the
-    servo rate's samples break the rule."""
+    servo rate's samples break the rule. `reference`: each case's own optimum beside it."""
     stepper = ContactStepper(task.model, task.cases, task.law, task.limits)
     say("the paper's strategy made safe: the largest safe cap on the min-curve's speed")
     paper_safe, cap = largest_safe_cap(task, baseline.min_curve, baseline.H, stepper=stepper)
     say(f"the contact-consistent optimum: {len(task.cases)} cases, IPOPT from the paper's "
         "strategy made safe and smooth shapes")
-    optimum = contact_optimum(task, paper_safe, say=say)
+    optimum = contact_optimum(task, paper_safe, say=say, reference=reference)
     s, verdict = optimum.strategy, optimum.verdict
     if servo_hz is not None:
         s = resample(task, s, servo_hz)
