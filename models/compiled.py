@@ -41,20 +41,42 @@ def compiled(functions: list[ca.Function], name: str,
     by the `derived` ones (built from them, e.g. their derivatives, only when the library is
     compiled: they are fixed by the first). The key is the hash of the Functions'
     serialisation, CasADi's version and the flags. Unchanged if there is no C compiler."""
+    key = "".join([*(f.serialize() for f in functions), str(derived is not None)])
+    return _library(name, key, lambda: functions, derived)
+
+
+def compiled_as(name: str, build: Callable[[], list[ca.Function]],
+                derived: Callable[[list[ca.Function]], list[ca.Function]] | None = None
+                ) -> list[ca.Function]:
+    """As `compiled`, for Functions too large to build on every run: the key is `name` (which
+    must say every size the Functions are built with) and the source of the `models`
+    package, so that a cached library is loaded without building them at all."""
+    key = name + "".join(path.read_text() for path in sorted(Path(__file__).parent.glob("*.py")))
+    built: list[list[ca.Function]] = []
+
+    def functions() -> list[ca.Function]:
+        if not built:
+            built.append(build())
+        return built[0]
+
+    more = (lambda: derived(functions())) if derived is not None else None
+    return _library(name, key, functions, more)
+
+
+def _library(name: str, key: str, functions: Callable[[], list[ca.Function]],
+             derived: Callable[[], list[ca.Function]] | None) -> list[ca.Function]:
     compiler = shutil.which("gcc") or shutil.which("cc")
     extra = derived or (lambda: [])
     if compiler is None:
-        return [*functions, *extra()]
-    key = hashlib.sha256("".join([*(f.serialize() for f in functions), ca.__version__,
-                                  " ".join(FLAGS), str(derived is not None)]).encode())
-    library = cache_dir() / f"{name}_{key.hexdigest()[:16]}.so"
-    names = [f.name() for f in functions]
+        return [*functions(), *extra()]
+    digest = hashlib.sha256("".join([key, ca.__version__, " ".join(FLAGS)]).encode())
+    library = cache_dir() / f"{name}_{digest.hexdigest()[:16]}.so"
     if not library.exists():
         generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-        more = extra()
-        for f in [*functions, *more]:
+        listed = [*functions(), *extra()]
+        for f in listed:
             generator.add(f)
-        names += [f.name() for f in more]
+        names = [f.name() for f in listed]
         library.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory() as scratch:
             source = generator.generate(str(Path(scratch)) + os.sep)
@@ -63,14 +85,13 @@ def compiled(functions: list[ca.Function], name: str,
                            capture_output=True)
             # the names first, then the library, each by an atomic rename: a concurrent run
             # that sees the library also sees its names
-            listed = library.with_suffix(f".names.{os.getpid()}.tmp")
-            listed.write_text("\n".join(names))
-            listed.replace(library.with_suffix(".names"))
+            names_file = library.with_suffix(f".names.{os.getpid()}.tmp")
+            names_file.write_text("\n".join(names))
+            names_file.replace(library.with_suffix(".names"))
             partial.replace(library)
     else:
         names = (library.with_suffix(".names")).read_text().split("\n")
     return [ca.external(n, str(library)) for n in names]
-
 
 class Columns:
     """A Function of vectors evaluated at many points at once: `function` mapped over

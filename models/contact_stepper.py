@@ -22,7 +22,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from models.compiled import compiled
+from models.compiled import compiled_as
 from models.contact import LAW, SIDES, ContactLaw, LoadLimits, Outputs, law_parameters
 from models.peg_hole import MisalignedPeg
 from models.scara import ScaraModel
@@ -127,7 +127,12 @@ def pack(X: np.ndarray, dt: float, P: np.ndarray, r: np.ndarray, lim: np.ndarray
 @cache
 def stepper_run(cases: int, steps: int) -> ca.Function:
     """run(carry, Z (2, steps)) -> (carry at the end, rows (ROWS cases, steps), energies at
-    the end (cases,)) for `cases` cases (`carried_step`), compiled."""
+    the end (cases,)) for `cases` cases (`carried_step`), compiled (built only if not
+    cached)."""
+    return compiled_as(f"contact_run_{cases}_{steps}", lambda: [_stepper_run(cases, steps)])[0]
+
+
+def _stepper_run(cases: int, steps: int) -> ca.Function:
     step, size = carried_step(cases)
     run = step.mapaccum("accumulated", steps, [0], [0])
     carry, Z = ca.MX.sym("carry", size), ca.MX.sym("Z", 2, steps)
@@ -135,7 +140,7 @@ def stepper_run(cases: int, steps: int) -> ca.Function:
     f = ca.Function(f"contact_run_{cases}_{steps}", [carry, Z],
                     [ends[:, -1], rows, energies[:, -1]], ["carry", "Z"],
                     ["carry_end", "rows", "energy"])
-    return compiled([f], f.name())[0]
+    return f
 
 
 class ContactStepper:
@@ -218,7 +223,13 @@ def shooting(cases: int, steps: int, coefficients: int, every: int) -> ca.Functi
             per step ordered (row, direction, case), energy (cases): at T, energy_x
             (K + 1, cases))
 
-    compiled. The sensitivities ride along with the states (`sensitivity_step`)."""
+    compiled (built only if not cached). The sensitivities ride along with the states
+    (`sensitivity_step`)."""
+    name = f"shoot_{cases}_{steps}_{coefficients}_{every}"
+    return compiled_as(name, lambda: [_shooting(cases, steps, coefficients, every, name)])[0]
+
+
+def _shooting(cases: int, steps: int, coefficients: int, every: int, name: str) -> ca.Function:
     n = coefficients + 1
     step = sensitivity_step(n)
     nX, nS, nP = 6 * cases, 6 * cases * n, 14 * cases
@@ -250,9 +261,8 @@ def shooting(cases: int, steps: int, coefficients: int, every: int) -> ca.Functi
     ends, rows, drows, _, _ = run(carry0, ca.vertcat(z[:-1].T, z[1:].T, h * ca.DM(seeds)))
     pick = list(range(0, steps, every))
     _, _, _, energy, denergy = carried(ends[:, -1], ca.DM.zeros(2 + 2 * n))
-    name = f"shoot_{cases}_{steps}_{coefficients}_{every}"
     # rows_x: per picked step a column ordered (row, direction, case); energy_x: (n, cases)
     f = ca.Function(name, [c, T, h, Pm, rm, lm],
                     [rows[:, pick], drows[:, pick], energy, ca.reshape(denergy, n, cases)],
                     ["c", "T", "h", "P", "r", "lim"], ["rows", "rows_x", "energy", "energy_x"])
-    return compiled([f], name)[0]
+    return f

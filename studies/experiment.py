@@ -73,6 +73,9 @@ def first_peak(y: np.ndarray) -> float:
     return float(running[falling[0]] if falling.size else top)
 
 
+SAME_CUT = 1e-6   # two reductions closer than this are the same (roundoff decides below it)
+
+
 def reduction(before: float, after: float) -> float:
     return 1.0 - after / before if before > 0.0 else float("nan")
 
@@ -134,7 +137,9 @@ def claims(task: Task, case: str, slow: dict, fast: dict, slow_fraction: float) 
     b = fast["cases"][case]["first_contact_peak"]
     ratio = fast["cycle_s"] / slow["cycle_s"]
     pct = f"{slow_fraction:.0%}"
-    less = [c for c in fy if fy[c] < fz[c]]
+    # on one face alone Fy = Fz tan α, so both are cut alike: equal to roundoff is not less
+    same = [c for c in fy if abs(fy[c] - fz[c]) <= SAME_CUT]
+    less = [c for c in fy if fy[c] < fz[c] - SAME_CUT]
     median_tz = float(np.median(list(tz.values()))) if tz else float("nan")
 
     def verdict(ok: bool, partly: bool = False) -> str:
@@ -163,7 +168,8 @@ def claims(task: Task, case: str, slow: dict, fast: dict, slow_fraction: float) 
          "verdict": verdict(0.3 <= median_tz <= 0.7, median_tz > 0.0)},
         {"claim": "6d the improvement in x and y is less marked than in z (Fig. 16)",
          "paper": "less marked",
-         "model": (f"Fy cut less than Fz in {len(less)} of {len(fy)} cases; "
+         "model": (f"Fy cut less than Fz in {len(less)} of {len(fy)} cases, as much in "
+                   f"{len(same)} (one face alone: Fy = Fz tan α); "
                    f"{drawn('Fy_N', 'N', 1)} against Fz "
                    f"{reduction(a['Fz_N'], b['Fz_N']):+.0%}") if fy else "no case has Fy",
          "verdict": verdict(len(less) == len(fy) > 0, 2 * len(less) >= len(fy) > 0)},

@@ -87,8 +87,14 @@ def test_experiment_cli(tmp_path):
     assert all(first["slow"][c]["Fz_N"] > 5.0 * 25.0 for c in pressed)       # 6a: 5.3-13.8x
     assert all(0.6 < cut(c, "Fz_N") < 0.9 for c in pressed)                  # 6b: 69-81 %
     assert abs(cut("h", "tau_z_Nm")) < 0.1                                   # 6c: -2 %, not 50 %
-    less = [c for c in pressed if cut(c, "Fy_N") < cut(c, "Fz_N")]
-    assert len(pressed) > len(less) >= len(pressed) / 2                      # 6d: 6 of 7
+    # on the y face alone (case b, both strategies) Fy = Fz tan 45° = Fz: cut alike, which
+    # is not "less marked" (before, roundoff decided it)
+    alone = [c for c in pressed if all(abs(v[c]["Fy_N"] - v[c]["Fz_N"]) <= 1e-9 * v[c]["Fz_N"]
+                                       for v in first.values())]
+    assert alone == ["b"]
+    assert abs(cut("b", "Fy_N") - cut("b", "Fz_N")) < 1e-9
+    less = [c for c in pressed if cut(c, "Fy_N") < cut(c, "Fz_N") - 1e-6]
+    assert sorted(less) == ["a", "c", "d", "f", "g", "h"]                    # 6d: 6 of 7
     assert slow["cycle_s"] == pytest.approx(1.045, abs=2e-3)                 # 7: 1.045 s
     assert fast["cycle_s"] == pytest.approx(0.139, abs=2e-3)                 #    -> 0.139 s
     with (out / "experiment.csv").open() as fh:
