@@ -48,9 +48,9 @@ import numpy as np
 
 from models.compiled import Columns, compiled
 from models.errors import InputError, SimulationError
-from models.lagrangian import INERTIAL, SYMBOLIC
+from models.lagrangian import SYMBOLIC
 from models.peg_hole import MisalignedPeg, corner_excursion
-from models.scara import ScaraModel
+from models.scara import N_NUMBERS, ScaraModel, robot_numbers, unpack_numbers
 from models.simulation import state_scale
 
 V_SLIP = 1e-4          # m/s: the sliding speed over which the friction force changes sign
@@ -226,13 +226,6 @@ class ContactFunctions:
         object.__setattr__(self, "energy_at", Columns(self.energy, shared=[1, 2]))
 
 
-def exact_parameters(model: ScaraModel) -> np.ndarray:
-    """A robot as the numbers of `exact_functions`: θ0, the inertial parameters P, then K, C,
-    J_H(θ0) and M(θ0) column by column."""
-    matrices = [np.asarray(A).ravel(order="F") for A in (model.K, model.C, model.J0, model.M0)]
-    return np.concatenate([model.theta0, model.P, *matrices])
-
-
 @functools.cache
 def exact_functions(linear: bool = False) -> ContactFunctions:
     """The robot in the hole for any robot and any case, compiled once (`models.compiled`):
@@ -240,14 +233,12 @@ def exact_functions(linear: bool = False) -> ContactFunctions:
         ode(x, u, p, r) -> ẋ,  forces(x, u, p, r) -> the outputs of `Outputs`,
         energy(x, p, r) -> the arm's kinetic and spring energy plus the walls' potential,
 
-    with p = `law_parameters` of the case and r = `exact_parameters` of the robot. The robot
+    with p = `law_parameters` of the case and r = `models.scara.robot_numbers` of the robot. The robot
     is `ScaraModel.ode_contact` (the nonlinear arm, the contact acting through J_H(θ0)ᵀ) or,
     `linear`, `ode_linear`; the library holds the ode's Jacobian for CVODES."""
     x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 2)
-    p, r = ca.SX.sym("p", len(PARAMETERS)), ca.SX.sym("r", 3 + len(INERTIAL) + 36)
-    theta0, P = r[:3], r[3:3 + len(INERTIAL)]
-    K, C, J0, M0 = (ca.reshape(r[3 + len(INERTIAL) + 9 * k:3 + len(INERTIAL) + 9 * (k + 1)], 3, 3)
-                    for k in range(4))
+    p, r = ca.SX.sym("p", len(PARAMETERS)), ca.SX.sym("r", N_NUMBERS)
+    theta0, P, K, C, J0, M0 = unpack_numbers(r)
     q, dq = x[:3], x[3:]
     out = LAW["loads"](J0 @ q, J0 @ dq, u, p)
     spring = J0.T @ out[Outputs.w] - K @ q - C @ dq
@@ -381,7 +372,7 @@ def simulate_contact(model: ScaraModel, cases: list[MisalignedPeg], law: Contact
     u = ca.vertcat(zt, ca.jacobian(zt, tau))
     S = ca.DM(state_scale(model))
 
-    f, r = exact_functions(linear), exact_parameters(model)
+    f, r = exact_functions(linear), robot_numbers(model)
 
     def one(c: MisalignedPeg) -> ContactResponse:
         p = law_parameters(c, law, model.robot.gripper_compliance)

@@ -11,10 +11,13 @@ are micro-radians while θ is of order one, and integrating q keeps the toleranc
 
 from __future__ import annotations
 
+import functools
+
 import casadi as ca
 import numpy as np
 
-from models.lagrangian import SYMBOLIC
+from models.compiled import compiled
+from models.lagrangian import INERTIAL, SYMBOLIC
 from models.robot import RobotParameters, inertial_vector
 
 # The robot as numbers a problem built once for many robots (a sweep) takes as parameters.
@@ -183,3 +186,39 @@ class ScaraModel:
         from scipy.linalg import eigh
 
         return np.sqrt(eigh(self.K, self.M0, eigvals_only=True))
+
+
+N_NUMBERS = 3 + len(INERTIAL) + 36   # θ0, P, then K, C, J_H(θ0), M(θ0)
+
+
+def robot_numbers(model: ScaraModel) -> np.ndarray:
+    """A robot as numbers for the compiled families: θ0, the inertial parameters P, then K,
+    C, J_H(θ0) and M(θ0) column by column."""
+    matrices = [np.asarray(A).ravel(order="F") for A in (model.K, model.C, model.J0, model.M0)]
+    return np.concatenate([model.theta0, model.P, *matrices])
+
+
+def unpack_numbers(r: ca.SX) -> tuple:
+    """θ0, P, K, C, J0, M0 of `robot_numbers` as symbols."""
+    n = 3 + len(INERTIAL)
+    return (r[:3], r[3:n], *(ca.reshape(r[n + 9 * k:n + 9 * (k + 1)], 3, 3) for k in range(4)))
+
+
+@functools.cache
+def robot_ode(linear: bool = False) -> ca.Function:
+    """ode(x, w, r) -> ẋ of `ScaraModel.ode` (or, `linear`, `ode_linear`) for any robot,
+    r = `robot_numbers`: compiled once (`models.compiled`), its Jacobian in the library."""
+    x, w, r = ca.SX.sym("x", 6), ca.SX.sym("w", 3), ca.SX.sym("r", N_NUMBERS)
+    theta0, P, K, C, J0, M0 = unpack_numbers(r)
+    q, dq = x[:3], x[3:]
+    if linear:
+        ddq = ca.solve(M0, J0.T @ w - K @ q - C @ dq)
+    else:
+        theta = theta0 + q
+        J = SYMBOLIC["hand_jacobian"](theta, P)
+        ddq = ca.solve(SYMBOLIC["mass_matrix"](theta, P),
+                       J.T @ w - SYMBOLIC["coriolis"](theta, dq, P) - K @ q - C @ dq)
+    tag = "linear" if linear else "nonlinear"
+    ode = ca.Function(f"robot_ode_{tag}", [x, w, r], [ca.vertcat(dq, ddq)], ["x", "w", "r"],
+                      ["xdot"])
+    return compiled([ode], f"robot_ode_{tag}", derived=lambda: [ode.jacobian()])[0]

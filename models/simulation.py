@@ -18,7 +18,8 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from models.scara import ScaraModel
+from models.compiled import Columns
+from models.scara import ScaraModel, robot_numbers, robot_ode
 
 if TYPE_CHECKING:
     from scipy.interpolate import CubicHermiteSpline
@@ -43,15 +44,25 @@ class Simulator:
     samples.
     """
 
-    def __init__(self, ode: ca.Function, x_scale: np.ndarray, reltol: float = RELTOL):
+    def __init__(self, ode: ca.Function, x_scale: np.ndarray, reltol: float = RELTOL,
+                 compiled: tuple[ca.Function, np.ndarray] | None = None):
+        """`compiled`: the same ode as a compiled family f(x, w, r) and the numbers r that
+        make it `ode` (`models.scara.robot_ode`, `robot_numbers`), integrated instead of
+        `ode` through CasADi's virtual machine (the same equations, a third of the time)."""
         self.ode = ode
         self.x_scale = np.asarray(x_scale, float)
+        self.numbers = None if compiled is None else np.asarray(compiled[1], float)
         n_x, n_w = ode.size1_in(0), ode.size1_in(1)
-        xs = ca.SX.sym("xs", n_x)
-        w = ca.SX.sym("w", n_w)
-        dt = ca.SX.sym("dt")
+        sym = ca.SX if compiled is None else ca.MX    # a compiled Function takes MX only
+        xs = sym.sym("xs", n_x)
+        w = sym.sym("w", n_w)
+        dt = sym.sym("dt")
         S = ca.DM(self.x_scale)
-        rhs = ode(S * xs, w) / S
+        if compiled is None:
+            rhs = ode(S * xs, w) / S
+        else:
+            rhs = compiled[0](S * xs, w, ca.DM(self.numbers)) / S
+            self._rates = Columns(compiled[0], shared=[1, 2], batch=256)
         self._opts = {"reltol": reltol, "abstol": ABSTOL * reltol / RELTOL, "max_num_steps": 500000}
         # time scaled by dt so that one integrator serves any interval length
         self._flow = ca.integrator("flow", "cvodes",
@@ -64,6 +75,8 @@ class Simulator:
     def rates(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
         """ode(x, w) at many states under one load, (len(x), n_x); the mapped function is
         kept per length (every case of a point asks for the same lengths)."""
+        if self.numbers is not None:
+            return self._rates(x, w, self.numbers)[0]
         n = len(x)
         if n not in self._maps:
             self._maps[n] = self.ode.map(n)
@@ -191,7 +204,8 @@ def simulator_for(model: ScaraModel, linear: bool = False) -> Simulator:
     """One simulator per model (and per linearisation), kept on the model and reused."""
     cache = model.__dict__.setdefault("_simulators", {})
     if linear not in cache:
-        cache[linear] = Simulator(model.ode_linear if linear else model.ode, state_scale(model))
+        cache[linear] = Simulator(model.ode_linear if linear else model.ode, state_scale(model),
+                                  compiled=(robot_ode(linear), robot_numbers(model)))
     return cache[linear]
 
 

@@ -9,7 +9,7 @@ from conftest import hand_axes, hand_point
 from scipy.integrate import solve_ivp
 from scipy.linalg import eigh
 
-from models.scara import ScaraModel
+from models.scara import ScaraModel, robot_numbers
 from models.simulation import LoadHistory, Simulator, simulator_for, state_scale, step_response
 
 T_STEP = 0.01            # s: longer than every default crossing time (about 7.2 ms)
@@ -215,6 +215,7 @@ def test_simulator_cache_follows_the_model(robot):
     assert old_simulator() is None, "a simulator outlived its model: something caches it"
     new = ScaraModel(robot.replace(I2=0.10))
     assert simulator_for(new).ode is new.ode
+    np.testing.assert_array_equal(simulator_for(new).numbers, robot_numbers(new))
     r = step_response(new, w, t)
     ref = dop853(new, np.zeros(6), w, t, rtol=1e-10)
     err = np.abs(r.x - ref).max() / np.abs(ref).max()

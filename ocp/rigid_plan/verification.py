@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models.scara import ScaraModel
+from models.compiled import Direct
+from models.scara import ScaraModel, robot_numbers, robot_ode
 from models.simulation import LoadHistory, state_scale
 from ocp.problem.cases import Case
 from ocp.rigid_plan.baseline import SampledProfile
@@ -55,7 +56,9 @@ def simulate_dop853(model: ScaraModel, loads: list[LoadHistory], t: np.ndarray) 
 
     n = len(loads)
     S = np.tile(state_scale(model), n)
-    ode = model.ode.map(n)
+    # the compiled ode of every case at once, on numpy memory (a tenth of a DM call)
+    ode = Direct(robot_ode().map(f"robot_ode_{n}", "serial", n, [2], []))
+    r = robot_numbers(model)
     x = np.empty((len(t), 6 * n))
     x[0] = 0.0
     changes = np.concatenate([ld.t for ld in loads])
@@ -66,7 +69,7 @@ def simulate_dop853(model: ScaraModel, loads: list[LoadHistory], t: np.ndarray) 
         inside = (t > a) & (t <= b)
 
         def rhs(_s: float, xs: np.ndarray, w: np.ndarray = w) -> np.ndarray:
-            return np.array(ode((xs * S).reshape(n, 6).T, w)).T.ravel() / S
+            return ode((xs * S).reshape(n, 6).T, w, r)[0].T.ravel() / S
 
         sol = solve_ivp(rhs, (a, b), state / S, method="DOP853", rtol=RTOL, atol=ATOL,
                         dense_output=True)
