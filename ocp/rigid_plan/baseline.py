@@ -87,8 +87,16 @@ def largest_profile(name: str, responses: list[CaseResponse], H: float, dt_expor
     # load breakpoints join the grid (the simulation restarts there), the same for every case
     breaks = np.concatenate([ld.t for ld in loads])
     fine = np.unique(np.r_[fine, breaks[(breaks > fine[0]) & (breaks < fine[-1])]])
-    fine_responses = [on_grid(r, ld, fine) if fine[-1] <= r.t[-1]
-                      else respond(model, r.case, ld, fine) for r, ld in zip(responses, loads)]
+    # cases that share a simulation share its reading on the fine grid
+    read: dict[int, Response] = {}
+    fine_responses = []
+    for r, ld in zip(responses, loads):
+        if id(r.response) in read:
+            fine_responses.append(CaseResponse(r.case, model, read[id(r.response)]))
+            continue
+        fine_responses.append(on_grid(r, ld, fine) if fine[-1] <= r.t[-1]
+                              else respond(model, r.case, ld, fine))
+        read[id(r.response)] = fine_responses[-1].response
     z_fine = curve.sample(fine_responses, fine)
     z = z_fine[np.searchsorted(fine, t)]
     g = np.vstack([r.g for r in fine_responses])

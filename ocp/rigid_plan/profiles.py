@@ -39,7 +39,8 @@ class CaseResponse:
 
     def __post_init__(self) -> None:
         r = self.response
-        self.delta = np.array(self.model.deflection.map(len(r.t))(r.x.T)).T
+        J0 = self.model.J0      # Δ = J_H(θ0) q and its rate (`ScaraModel.deflection`)
+        self.delta = np.hstack([r.x[:, :3] @ J0.T, r.x[:, 3:] @ J0.T])
         self.delta[:, :3] = self.model.peg_deflection(self.delta[:, :3], self._load(r.t))
         self.g = self.case.allowable_insertion(self.delta[:, :3])
 
@@ -121,7 +122,15 @@ def step_crossings(model: ScaraModel, cases: list[Case], dt: float,
     def run(which: list[Case], horizon: float, step: float = dt
             ) -> tuple[list[CaseResponse], list]:
         t = np.linspace(0.0, horizon, int(round(horizon / step)) + 1)
-        rs = [respond(model, c, LoadHistory.step(c.load_step, horizon), t) for c in which]
+        # cases with the same load step share one simulation (c and d, f, g and h by default)
+        simulated: dict[bytes, Response] = {}
+        for c in which:
+            key = np.asarray(c.load_step, float).tobytes()
+            if key not in simulated:
+                simulated[key] = simulator_for(model).simulate(
+                    np.zeros(6), LoadHistory.step(c.load_step, horizon), t)
+        rs = [CaseResponse(c, model, simulated[np.asarray(c.load_step, float).tobytes()])
+              for c in which]
         return rs, [r.first_reach(r.case.depth) for r in rs]
 
     responses, crossings = run(cases, chunk)

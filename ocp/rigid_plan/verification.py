@@ -54,6 +54,13 @@ def simulate_dop853(model: ScaraModel, loads: list[LoadHistory], t: np.ndarray) 
     load jump is a restart, not a step across)."""
     from scipy.integrate import solve_ivp  # here: only a verification needs it
 
+    # cases under the same loads move alike: each distinct history is integrated once
+    keys = [ld.t.tobytes() + np.asarray(ld.w, float).tobytes() for ld in loads]
+    distinct = list(dict.fromkeys(keys))
+    if len(distinct) < len(loads):
+        unique = [loads[keys.index(k)] for k in distinct]
+        states = simulate_dop853(model, unique, t)
+        return states[[distinct.index(k) for k in keys]]
     n = len(loads)
     S = np.tile(state_scale(model), n)
     # the compiled ode of every case at once, on numpy memory (a tenth of a DM call)
