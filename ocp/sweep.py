@@ -60,8 +60,6 @@ from models.errors import InfeasibleError, InputError
 from models.kinematics import hand_position, joint_angles
 from models.robot import DEFAULT_ROBOT, RobotParameters, load_robot
 from models.scara import ScaraModel
-from ocp.contact_plan.insertion import InsertionTask
-from ocp.contact_plan.validation import validate_in_contact
 from ocp.problem.cases import build_cases
 from ocp.problem.task import Task, load_task
 from ocp.rigid_plan.baseline import Baseline, plan_baseline
@@ -296,6 +294,10 @@ class PointSolver:
             if self.verify:
                 row["max_violation_m"] = verify(model, cases, result.profile).max_violation
             if self.contact:
+                # here: a sweep without the contact check does not load it (nor scipy.optimize)
+                from ocp.contact_plan.insertion import InsertionTask
+                from ocp.contact_plan.validation import validate_in_contact
+
                 v = validate_in_contact(InsertionTask.of(model, p.task, cases), result.profile)
                 row.update({"contact_peak_ratio": float(v.peak_ratio.max()),
                             "contact_worst_case": cases[v.worst].name})
