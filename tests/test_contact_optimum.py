@@ -172,7 +172,7 @@ def test_optimum_is_verified_and_beats_the_heuristics(config):
 
 @pytest.mark.parametrize("config", [
     pytest.param(c, marks=pytest.mark.xfail(
-        strict=True, reason="the smoothstep start over 30 ms ends Infeasible_Problem_Detected"))
+        strict=True, reason="one start ends Infeasible_Problem_Detected (MODEL.md §18)"))
     if c == A_START_FAILS_AT else c for c in CONFIGURATIONS])
 def test_every_start_gives_a_verified_answer(config):
     """Each of the four starts ends in an answer IPOPT solved and the rule verifies."""
