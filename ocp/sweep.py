@@ -363,6 +363,9 @@ def walk_order(points: list[dict]) -> list[int]:
 STRETCH = 5   # points per task at most: neighbours along the walk, solved in order on one worker
 POINT_TIMEOUT_S = 600.0   # a point's time limit: 100x a contact-validated point at N = 100
 RETRIES = 1   # a stretch whose task fails, or whose worker is lost, runs once more
+QUIET_WORKERS = {"distributed.admin.tick.interval": "1s",
+                 "distributed.admin.system-monitor.interval": "10s",
+                 "distributed.worker.memory.monitor-interval": "1s"}
 WAIT_FOR_WORKERS_S = 60.0
 
 
@@ -493,9 +496,12 @@ def sweep_client(scheduler: str | None = None, workers: int | None = None) -> It
     n = workers or os.cpu_count() or 1
     # allowed-failures: a task whose worker dies is tried on another once, then it is lost;
     # no statistical profiler on the workers (it samples the solver's deep stacks every
-    # 10 ms for the dashboard this cluster does not serve: 5-10 % of a worker's time)
+    # 10 ms for the dashboard this cluster does not serve: 5-10 % of a worker's time), and
+    # the workers' monitors woken seldom (the event loop's blocking check 50 times a second,
+    # the system and memory monitors 2 and 10 times: each wake takes the GIL from the solve)
     with dask.config.set({"distributed.scheduler.allowed-failures": RETRIES,
-                          "distributed.worker.profile.enabled": False}), \
+                          "distributed.worker.profile.enabled": False,
+                          **QUIET_WORKERS}), \
             _main_script_not_rerun(), LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                          dashboard_address=":0", silence_logs=logging.ERROR) as cluster, \
             Client(cluster, set_as_default=False) as client:
