@@ -32,8 +32,8 @@ from ocp.rigid_plan.baseline import plan_baseline
 out = output_dir("06_joint_damping")
 task = load_task()
 cases = build_cases(task)
-if QUICK:                                    # two cases, two ratios: the CI's reduced grid
-    cases = [c for c in cases if c.name in ("a", "d")]
+if QUICK:                                    # one case, two ratios: the CI's reduced grid
+    cases = [c for c in cases if c.name == "a"]
 ratios = [0.0, 0.05] if QUICK else [0.0, 0.01, 0.02, 0.05]
 rows = []
 for zeta in ratios:

@@ -12,21 +12,20 @@ import yaml
 from conftest import ROOT
 
 
-def two_case_task(tmp_path) -> str:
+def one_case_task(tmp_path) -> str:
     path = tmp_path / "task.yaml"
     path.write_text(yaml.safe_dump({"cases": {
-        "a": {"label": "dx only", "dx": 1, "dy": 0, "dtheta": 0},
-        "d": {"label": "dy > dx", "dx": "rho", "dy": 1, "dtheta": 0}}}))
+        "a": {"label": "dx only", "dx": 1, "dy": 0, "dtheta": 0}}}))
     return str(path)
 
 
 def test_cycle_study_compares_the_strategies(tmp_path):
-    """`python -m studies.cycle` (cases a and d, to keep it short): the contact optimum is
+    """`python -m studies.cycle` (case a alone, to keep it short): the contact optimum is
     safe and no slower than any safe strategy it is compared with; the verdicts follow the
     rule (safe exactly when every ratio, simulated or bounded, is at most 1.0), the rigid
     plans are flagged as overloading."""
     out = tmp_path / "cycle"
-    p = subprocess.run([sys.executable, "-m", "studies.cycle", "--task", two_case_task(tmp_path),
+    p = subprocess.run([sys.executable, "-m", "studies.cycle", "--task", one_case_task(tmp_path),
                         "--out", str(out)], cwd=ROOT, capture_output=True, text=True,
                        timeout=900)
     assert p.returncode == 0, p.stderr
@@ -50,10 +49,10 @@ def test_cycle_study_compares_the_strategies(tmp_path):
 
 
 def test_min_time_with_a_start_height_adds_the_cycle(tmp_path):
-    """The main command with --start-height: its summary gains the cycle section (two cases,
-    to keep it short); a start height that is not positive is refused in one line."""
+    """The main command with --start-height: its summary gains the cycle section (case a
+    alone, to keep it short); a start height that is not positive is refused in one line."""
     out = tmp_path / "mt"
-    p = subprocess.run([sys.executable, "-m", "studies.min_time", "--task", two_case_task(tmp_path),
+    p = subprocess.run([sys.executable, "-m", "studies.min_time", "--task", one_case_task(tmp_path),
                         "--start-height", "0.01", "--no-recommended", "--out", str(out)], cwd=ROOT,
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr

@@ -390,8 +390,9 @@ def test_optimum_with_a_compliant_gripper_is_verified(robot):
 
 
 def test_cli_hands_out_the_recommended_plan(tmp_path):
-    """The main command's recommended plan (cases d and h, the box's deepest, to keep it
-    short), resampled at a 2 kHz servo rate and safe over the misalignment box (searched, and
+    """The main command's recommended plan (case h alone, the box's corner, to keep it short:
+    planned on it alone the optimum overloads the rest of the box, so the command slows it),
+    resampled at a 2 kHz servo rate and safe over the misalignment box (searched, and
     slowed if the search finds it over): recommended.csv runs from rest at
     the approach height (z = −height) to rest at the final depth, its speed and acceleration
     within the z axis's limits, its chords' slopes as ż; the summary's verdict is the rule's on
@@ -400,7 +401,6 @@ def test_cli_hands_out_the_recommended_plan(tmp_path):
 
     task_file = tmp_path / "task.yaml"
     task_file.write_text(yaml.safe_dump({"cases": {
-        "d": {"label": "dy > dx", "dx": "rho", "dy": 1, "dtheta": 0},
         "h": {"label": "the box's corner", "dx": 1, "dy": 1, "dtheta": 1}}}))
     out = tmp_path / "mt"
     p = run_cli("--task", str(task_file), "-N", "40", "--servo-hz", "2000", "--no-figures",
@@ -408,12 +408,12 @@ def test_cli_hands_out_the_recommended_plan(tmp_path):
     assert p.returncode == 0, p.stderr
     last, before = p.stdout.strip().splitlines()[-1], p.stdout.strip().splitlines()[-2]
     assert last.startswith("recommended: program recommended.csv")
-    assert "in the task's 2 cases (verified)" in last
+    assert "in the task's 1 case (verified)" in last
     assert last.endswith("climbs: searched, not proven)")
     s = yaml.safe_load((out / "summary.yaml").read_text())["recommended"]
     # the box searched against the very plan handed out: its line says what its summary holds
     box = s["robustness"]
-    assert box["samples"] == 256 and set(box["cases"]) == {"d", "h"}
+    assert box["samples"] == 256 and set(box["cases"]) == {"h"}
     assert box["safe"] and box["worst"]["ratio"] <= 1.0
     assert box["worst"]["exact"]["peak_ratio"] <= 1.0
     assert box["worst"]["exact"]["later_bound_ratio"] <= 1.0

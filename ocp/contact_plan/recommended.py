@@ -92,7 +92,8 @@ class Recommendation:
     def instruction(self) -> str:
         """The one line a user acts on."""
         s = self.strategy
-        where = f"in the task's {len(self.verdict.cases)} cases (verified)"
+        n = len(self.verdict.cases)
+        where = f"in the task's {n} case{'' if n == 1 else 's'} (verified)"
         if self.box is not None:
             where += (f", and at most {self.box['worst']['ratio']:.3f} over the misalignment "
                       f"box ({self.box['samples']} samples and {len(self.box['climbs'])} "
