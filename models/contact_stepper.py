@@ -22,7 +22,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from models.compiled import compiled_as
+from models.compiled import Direct, compiled_as
 from models.contact import LAW, SIDES, ContactLaw, LoadLimits, Outputs, law_parameters
 from models.peg_hole import MisalignedPeg
 from models.scara import ScaraModel
@@ -153,7 +153,8 @@ class ContactStepper:
         gripper = model.robot.gripper_compliance
         self.P = np.column_stack([law_parameters(c, law, gripper) for c in cases])
         self.r, self.lim = robot_parameters(model), limit_parameters(limits)
-        self._run = stepper_run(len(cases), steps)
+        # called on numpy memory: converting its rows through a DM took a third of a run
+        self._run = Direct(stepper_run(len(cases), steps))
 
     def peaks(self, z: Callable[[np.ndarray], np.ndarray], end: float
               ) -> tuple[np.ndarray, np.ndarray]:
@@ -171,12 +172,12 @@ class ContactStepper:
         dt = end / total
         zs = np.asarray(z(np.arange(total + 1) * dt), float)
         Z = np.vstack([zs[:-1], zs[1:]])
-        carry, parts, energy = pack(np.zeros((6, n)), dt, self.P, self.r, self.lim), [], None
+        carry, peak, energy = pack(np.zeros((6, n)), dt, self.P, self.r, self.lim), None, None
         for k in range(runs):
             carry, rows, energy = self._run(carry, Z[:, k * self.steps:(k + 1) * self.steps])
-            parts.append(rows.full())
-        rows = np.hstack(parts).reshape(ROWS, n, -1, order="F")
-        return rows.max(axis=2).T, energy.full().ravel()
+            run_peak = rows.reshape(ROWS, n, -1, order="F").max(axis=2)
+            peak = run_peak if peak is None else np.maximum(peak, run_peak)
+        return peak.T, energy.ravel()
 
 
 def clamped_basis(coefficients: int, points: np.ndarray, derivative: int = 0) -> np.ndarray:
