@@ -110,6 +110,9 @@ def _value(delta: np.ndarray, t: np.ndarray, w: np.ndarray, q: np.ndarray) -> np
     return _rows(1, delta, t, w, q)
 
 
+HALVINGS = 0.5 ** np.arange(8)   # Newton's step lengths tried, longest first
+
+
 def _minimise(delta: np.ndarray, t: np.ndarray, w: np.ndarray, q: np.ndarray,
               iterations: int = 25) -> np.ndarray:
     """argmin U(Δ) − t wᵀo(Δ) for every row, by Newton's method with step halving; a row
@@ -126,18 +129,24 @@ def _minimise(delta: np.ndarray, t: np.ndarray, w: np.ndarray, q: np.ndarray,
         live, phi, step, decrement = live[active], phi[active], step[active], decrement[active]
         if not len(live):
             break
-        size = np.ones(len(live))
+        # the full step first; where it does not decrease φ, the seven halvings at once
+        # (the first that decreases is taken: what halving one at a time would take)
         pending = np.ones(len(live), bool)     # no decrease found yet
-        for _ in range(8):
+        for sizes in (HALVINGS[:1], HALVINGS[1:]):
             rows = np.flatnonzero(pending)
-            trial = delta[live[rows]] + size[rows, None] * step[rows]
-            worse = _value(trial, t[live[rows]], w[live[rows]], q[live[rows]])[0] > (
-                phi[rows] - 0.25 * size[rows] * decrement[rows] + 1e-15 * np.abs(phi[rows]))
-            delta[live[rows[~worse]]] = trial[~worse]
-            pending[rows[~worse]] = False
-            if not pending.any():
+            if not len(rows):
                 break
-            size[rows[worse]] *= 0.5
+            m = len(sizes)
+            at = np.repeat(rows, m)
+            size = np.tile(sizes, len(rows))
+            trial = delta[live[at]] + size[:, None] * step[at]
+            worse = (_value(trial, t[live[at]], w[live[at]], q[live[at]])[0] > (
+                phi[at] - 0.25 * size * decrement[at] + 1e-15 * np.abs(phi[at]))).reshape(-1, m)
+            found = ~worse.all(axis=1)
+            first = np.argmin(worse, axis=1)[found]
+            taken = rows[found]
+            delta[live[taken]] = trial.reshape(len(rows), m, -1)[found, first]
+            pending[taken] = False
         live = live[~pending]
         if not len(live):
             break
