@@ -120,6 +120,8 @@ class Columns:
             if k in self.shared:
                 a = a.ravel().copy()
                 self.buffer.set_arg(k, memoryview(a))
+            elif len(a) == padded:
+                columns[k] = a
             else:
                 full = np.zeros((padded, a.shape[1]))
                 full[:n] = a

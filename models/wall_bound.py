@@ -40,7 +40,7 @@ SUBPROBLEM_COLUMNS = 3 + 1 + 8 + len(PARAMETERS) + 9   # Δ, t, w, the law's p, 
 
 @functools.cache
 def bound_functions() -> tuple[ca.Function, ca.Function, ca.Function]:
-    """newton(Δ, t, w, p, C⁻¹) -> [φ, ∇φ, vec ∇²φ, U, wᵀo] of φ = U(Δ) − t wᵀo(Δ), the
+    """newton([Δ, t, w, p, C⁻¹]) -> [φ, ∇φ, vec ∇²φ, U, wᵀo] of φ = U(Δ) − t wᵀo(Δ), the
     same without the derivatives (value: [φ, U, wᵀo], for line searches and brackets), and
     overhang(Δ, p, C⁻¹) -> [o, vec ∂o/∂Δ], for any case (the law's parameter vector p,
     `models.contact.PARAMETERS`) and any hand compliance C: built once, compiled once
@@ -57,11 +57,12 @@ def bound_functions() -> tuple[ca.Function, ca.Function, ca.Function]:
                             for j, sigma in _SIDE_AXES for corner in (1.0, -1.0)])
     phi = U - t * ca.dot(w, overhang)
     hess, grad = ca.hessian(phi, delta)
-    # one output row per quantity, so that a batch converts to numpy once
-    newton = ca.Function("wall_bound_newton", [delta, t, w, p, c9],
+    # one input row and one output row per subproblem, so that a batch passes to and from
+    # numpy in one piece
+    row = ca.vertcat(delta, t, w, p, c9)
+    newton = ca.Function("wall_bound_newton", [row],
                          [ca.vertcat(phi, grad, ca.vec(hess), U, ca.dot(w, overhang))])
-    value = ca.Function("wall_bound_value", [delta, t, w, p, c9],
-                        [ca.vertcat(phi, U, ca.dot(w, overhang))])
+    value = ca.Function("wall_bound_value", [row], [ca.vertcat(phi, U, ca.dot(w, overhang))])
     geometry = ca.Function("wall_bound_overhang", [delta, p, c9],
                            [ca.vertcat(overhang, ca.vec(ca.jacobian(overhang, delta)))])
     return tuple(compiled([newton, value, geometry], "wall_bound"))
@@ -88,13 +89,10 @@ def _rows(which: int, delta: np.ndarray, t: np.ndarray, w: np.ndarray, q: np.nda
     one output column per row."""
     n = len(t)
     size = _padded(n)
-    rows = np.zeros((size, SUBPROBLEM_COLUMNS))
-    rows[:n] = np.c_[delta, t, w, q]
+    rows = np.empty((size, SUBPROBLEM_COLUMNS))
+    rows[:n, :3], rows[:n, 3], rows[:n, 4:12], rows[:n, 12:] = delta, t, w, q
     rows[n:] = rows[0]
-    k = len(PARAMETERS)
-    out = mapped(which, size)(rows[:, :3], rows[:, 3:4], rows[:, 4:12], rows[:, 12:12 + k],
-                              rows[:, 12 + k:])[0]
-    return out[:n].T
+    return mapped(which, size)(rows)[0][:n].T
 
 
 def _newton(delta: np.ndarray, t: np.ndarray, w: np.ndarray, q: np.ndarray
