@@ -498,9 +498,13 @@ def sweep_client(scheduler: str | None = None, workers: int | None = None) -> It
     # no statistical profiler on the workers (it samples the solver's deep stacks every
     # 10 ms for the dashboard this cluster does not serve: 5-10 % of a worker's time), and
     # the workers' monitors woken seldom (the event loop's blocking check 50 times a second,
-    # the system and memory monitors 2 and 10 times: each wake takes the GIL from the solve)
+    # the system and memory monitors 2 and 10 times: each wake takes the GIL from the solve);
+    # and glibc's own heap management (the nanny's MALLOC_TRIM_THRESHOLD_ fixes the heap's
+    # thresholds: every larger array is mapped afresh, 60 times the page faults and twice
+    # the system time of a point, about 10 % of it)
     with dask.config.set({"distributed.scheduler.allowed-failures": RETRIES,
                           "distributed.worker.profile.enabled": False,
+                          "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
                           **QUIET_WORKERS}), \
             _main_script_not_rerun(), LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                          dashboard_address=":0", silence_logs=logging.ERROR) as cluster, \

@@ -190,6 +190,8 @@ def test_a_worker_killed_midway_is_retried_once_then_its_points_are_recorded(kil
     points = grid({"chamfer_deg": [40.0, 45.0, 50.0], "mu": [0.0, 0.1, 0.2]})
     runs = stretches(points, 3)
     with sweep_client(workers=2) as client:
+        # the workers keep glibc's adaptive heap (see `sweep_client`)
+        assert set(client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").values()) == {None}
         result: dict = {}
         done = threading.Event()
 
