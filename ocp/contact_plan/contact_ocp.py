@@ -118,8 +118,15 @@ class Shooting(ca.Callback):
             self._last = (x.tobytes(), np.r_[rows.ravel(order="F"), energy.ravel()], J)
         return self._last[1], self._last[2]
 
-    def eval(self, arg: list) -> list:
-        return [self.evaluate(np.array(arg[0]))[0]]
+    # IPOPT's calls pass their numbers as buffers: no DM is made of the rows or their
+    # Jacobian (for eight cases, 36 000 rows by five columns at every iterate)
+    def has_eval_buffer(self) -> bool:
+        return True
+
+    def eval_buffer(self, arg: tuple, res: tuple) -> int:
+        np.frombuffer(res[0], dtype=np.float64)[:] = self.evaluate(
+            np.frombuffer(arg[0], dtype=np.float64))[0]
+        return 0
 
     def has_jacobian(self) -> bool:
         return True
@@ -149,8 +156,13 @@ class ShootingJacobian(ca.Callback):
     def get_sparsity_out(self, i: int) -> ca.Sparsity:
         return ca.Sparsity.dense(self.of.n_rows + self.of.n_cases, self.of.K - 1)
 
-    def eval(self, arg: list) -> list:
-        return [self.of.evaluate(np.array(arg[0]))[1]]
+    def has_eval_buffer(self) -> bool:
+        return True
+
+    def eval_buffer(self, arg: tuple, res: tuple) -> int:
+        J = self.of.evaluate(np.frombuffer(arg[0], dtype=np.float64))[1]
+        np.frombuffer(res[0], dtype=np.float64)[:] = J.ravel(order="F")
+        return 0
 
 
 @dataclass
