@@ -52,7 +52,7 @@ from pathlib import Path
 
 import dask
 import numpy as np
-from distributed import Client, LocalCluster, as_completed
+from distributed import Client, LocalCluster, as_completed, get_worker
 from distributed.scheduler import KilledWorker
 from tqdm import tqdm
 
@@ -431,6 +431,10 @@ def solve_stretch(settings: SweepSettings, stretch: list[tuple[int, dict]]
     """One task: consecutive points of the walk, each warm-started from the one before. The
     first starts from its baseline alone, so that a row depends on its stretch only, not on
     which worker ran which stretch before (the same numbers on any cluster)."""
+    threads = _worker_threads()
+    if threads > 1:   # a worker that joined after the check (`check_single_threaded`)
+        raise RuntimeError(f"this worker runs {threads} threads; start it with --nthreads 1 "
+                           "(its solvers are used by one thread at a time)")
     solver = worker_solver(settings)
     solver.multipliers.clear()
     rows = []
@@ -446,6 +450,14 @@ def solve_stretch(settings: SweepSettings, stretch: list[tuple[int, dict]]
                               f"{settings.point_timeout:g} s (--point-timeout); abandoned"}
         rows.append((i, row))
     return rows
+
+
+def _worker_threads() -> int:
+    """The threads of the Dask worker running this task (1 outside a worker)."""
+    try:
+        return int(get_worker().state.nthreads)
+    except ValueError:
+        return 1
 
 
 def timed_point(solver: PointSolver, point: dict, limit: float) -> dict | None:
@@ -491,6 +503,7 @@ def sweep_client(scheduler: str | None = None, workers: int | None = None) -> It
             except TimeoutError:
                 raise InputError(f"--scheduler: no worker joined {scheduler!r} within "
                                  f"{WAIT_FOR_WORKERS_S:g} s") from None
+            check_single_threaded(client, "--scheduler")
             yield client
         return
     n = workers or os.cpu_count() or 1
@@ -510,6 +523,17 @@ def sweep_client(scheduler: str | None = None, workers: int | None = None) -> It
                          dashboard_address=":0", silence_logs=logging.ERROR) as cluster, \
             Client(cluster, set_as_default=False) as client:
         yield client
+
+
+def check_single_threaded(client: Client, what: str) -> None:
+    """InputError naming the first worker that runs more than one thread: a worker keeps one
+    set of built solvers (and their compiled buffers), which two of its threads would use at
+    once, mixing their numbers."""
+    for address, threads in sorted(client.nthreads().items()):
+        if threads > 1:
+            raise InputError(f"{what}: the worker {address} runs {threads} threads; start the "
+                             "workers with --nthreads 1 (a worker's solvers are used by one "
+                             "thread at a time)")
 
 
 @contextlib.contextmanager
@@ -603,6 +627,7 @@ def stretch_for(count: int) -> int:
 
 def _run(points: list[dict], settings: SweepSettings, client: Client, progress: bool,
          on_rows: Callable[[list[dict]], None] | None, stretch: int | None) -> list[dict]:
+    check_single_threaded(client, "the sweep's cluster")
     tag = uuid.uuid4().hex[:8]
     runs = stretches(points, max(1, stretch or stretch_for(len(points))))
     futures = {client.submit(solve_stretch, settings, run, retries=RETRIES, pure=False,

@@ -122,6 +122,29 @@ def test_an_unreachable_scheduler_is_bad_input(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+def test_workers_of_several_threads_are_refused_before_anything_is_written(tmp_path):
+    """A worker keeps one set of solvers: a cluster whose workers run two threads (Dask's
+    default is one per core) is refused in one line, by the command before it writes
+    anything and by the library before it submits a task."""
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    from models.errors import InputError
+
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=":0",
+                      silence_logs=logging.ERROR) as cluster:
+        p = subprocess.run([sys.executable, "-m", "studies.sweep", *GRID, "--scheduler",
+                            cluster.scheduler_address, "--out", str(tmp_path / "x")],
+                           cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=120)
+        assert p.returncode == 2 and len(p.stderr.splitlines()) == 1, p.stderr
+        assert "runs 2 threads" in p.stderr and "--nthreads 1" in p.stderr
+        assert not (tmp_path / "x").exists()
+        with Client(cluster, set_as_default=False) as client, \
+                pytest.raises(InputError, match="runs 2 threads"):
+            run_sweep(POINTS[:1], N=30, progress=False, client=client)
+
+
 def test_a_sweep_killed_midway_and_resumed_gives_the_uninterrupted_table(reference, tmp_path):
     """The command is killed (SIGKILL, its workers with it) after a few stretches have
     reached the disk; --resume DIR solves only the rest, and the table is the same."""
