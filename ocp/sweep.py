@@ -519,7 +519,8 @@ def sweep_client(scheduler: str | None = None, workers: int | None = None) -> It
                           "distributed.worker.profile.enabled": False,
                           "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
                           **QUIET_WORKERS}), \
-            _main_script_not_rerun(), LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+            _unset("MALLOC_TRIM_THRESHOLD_"), _main_script_not_rerun(), \
+            LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                          dashboard_address=":0", silence_logs=logging.ERROR) as cluster, \
             Client(cluster, set_as_default=False) as client:
         yield client
@@ -534,6 +535,19 @@ def check_single_threaded(client: Client, what: str) -> None:
             raise InputError(f"{what}: the worker {address} runs {threads} threads; start the "
                              "workers with --nthreads 1 (a worker's solvers are used by one "
                              "thread at a time)")
+
+
+@contextlib.contextmanager
+def _unset(name: str) -> Iterator[None]:
+    """The variable out of this process's environment while the block runs (the workers
+    spawned then do not inherit it), put back after: another cluster's nanny started in this
+    process sets the trim threshold here for good."""
+    kept = os.environ.pop(name, None)
+    try:
+        yield
+    finally:
+        if kept is not None:
+            os.environ[name] = kept
 
 
 @contextlib.contextmanager
