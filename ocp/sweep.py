@@ -433,8 +433,7 @@ def solve_stretch(settings: SweepSettings, stretch: list[tuple[int, dict]]
     which worker ran which stretch before (the same numbers on any cluster)."""
     threads = _worker_threads()
     if threads > 1:   # a worker that joined after the check (`check_single_threaded`)
-        raise RuntimeError(f"this worker runs {threads} threads; start it with --nthreads 1 "
-                           "(its solvers are used by one thread at a time)")
+        raise RuntimeError(too_many_threads("this worker", threads))
     solver = worker_solver(settings)
     solver.multipliers.clear()
     rows = []
@@ -532,9 +531,12 @@ def check_single_threaded(client: Client, what: str) -> None:
     once, mixing their numbers."""
     for address, threads in sorted(client.nthreads().items()):
         if threads > 1:
-            raise InputError(f"{what}: the worker {address} runs {threads} threads; start the "
-                             "workers with --nthreads 1 (a worker's solvers are used by one "
-                             "thread at a time)")
+            raise InputError(f"{what}: " + too_many_threads(f"the worker {address}", threads))
+
+
+def too_many_threads(worker: str, threads: int) -> str:
+    return (f"{worker} runs {threads} threads; start the workers with --nthreads 1 (a "
+            "worker's solvers are used by one thread at a time)")
 
 
 @contextlib.contextmanager
