@@ -47,8 +47,8 @@ from ocp.contact_plan.safety import Verdict
 from ocp.contact_plan.strategies import Strategy, strategy
 
 COEFFICIENTS = 6     # of the B-spline φ: more make IPOPT's path through the ringing erratic
-STEPS = 1500         # RK4 steps over the chamfer phase (20 µs at 30 ms)
-EVERY = 2            # load rows at every second step
+STEPS = 500          # RK4 steps over the chamfer phase (54 µs at 27 ms; MODEL.md §18)
+EVERY = 1            # load rows at every step
 SMOOTH = 2e-8        # m: the contact's smoothing inside the optimiser (k_c ε/2 = 0.1 N)
 MARGIN = 0.01        # the optimiser plans within 1 − MARGIN of every allowable: about twice
                      # the largest gap measured between its in-loop simulation and the exact one
