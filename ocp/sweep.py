@@ -63,7 +63,7 @@ from models.scara import ScaraModel
 from ocp.problem.cases import build_cases
 from ocp.problem.task import Task, load_task
 from ocp.rigid_plan.baseline import Baseline, plan_baseline
-from ocp.rigid_plan.min_time import MinTimePlanner, MinTimeResult
+from ocp.rigid_plan.min_time import MinTimePlanner, MinTimeResult, relaxation_applies
 from ocp.rigid_plan.verification import verify
 
 ALIASES = {"chamfer_deg": "chamfer_deg", "mu": "loads.mu", "d_m": "misalignment.d_m",
@@ -234,19 +234,11 @@ class PointSolver:
 
     def relaxation(self, model: ScaraModel, cases: list, b) -> tuple:
         """(The relaxation's result, or None where it is not tried; NLP built; multipliers
-        used).
-
-        The worst case alone, with the same end z = H, is the point's NLP with the other
-        cases' constraints dropped: its minimum time is a lower bound on the point's. If even
-        it cannot beat the baseline (by more than CERTIFY: `result.certified`), neither can
-        the full problem, and the baseline is the answer at an eighth of the solve. Tried
-        only where the baseline crosses at the worst case's own step crossing (no other case
-        holds it back)."""
-        worst = b.worst
-        if (not self.relax or len(cases) < 2
-                or b.reference.crossing > b.step_crossing[worst] * (1 + 1e-9)):
+        used): the worst case alone (`relaxation_applies`); if it certifies the baseline
+        (`result.certified`), the baseline is the point's answer."""
+        if not self.relax or not relaxation_applies(b):
             return None, False, None
-        return self.solve(model, [cases[worst]], b.alone(worst))
+        return self.solve(model, [cases[b.worst]], b.alone(b.worst))
 
     def plan(self, point: dict, full: bool = True) -> PlannedPoint:
         """One point's baseline and minimum-time result, without the verification (the

@@ -38,7 +38,7 @@ from models.scara import ScaraModel
 from ocp.problem.cases import Case, build_cases
 from ocp.problem.task import MAX_APPROACH_M, Task, load_task
 from ocp.rigid_plan.baseline import Baseline, SampledProfile, plan_baseline
-from ocp.rigid_plan.min_time import MinTimePlanner, MinTimeResult
+from ocp.rigid_plan.min_time import MinTimePlanner, MinTimeResult, relaxation_applies
 from ocp.rigid_plan.verification import Verification, verify
 from studies._cli import (
     MAX_SERVO_HZ,
@@ -125,11 +125,22 @@ def solve(model: ScaraModel, task: Task, cases: list[Case], N: int, linear: bool
     say(f"baseline: step responses of {len(cases)} cases at chamfer "
         f"{np.degrees(task.chamfer):g} deg" + (", z-axis limits on" if task.z_axis_limits else ""))
     baseline = plan_baseline(model, cases, dt_export=dt_export, v_max=limits[0], a_max=limits[1])
-    say(f"optimal control problem: {len(cases)} cases x {N} intervals "
-        f"({'linearised' if linear else 'nonlinear'} robot), IPOPT")
-    planner = MinTimePlanner(model, cases, baseline.H, baseline.reference.crossing, N=N,
-                             linear=linear)
-    result = planner.plan(baseline, dt_export=dt_export)
+    result = None
+    robot_kind = "linearised" if linear else "nonlinear"
+    if relaxation_applies(baseline):
+        worst = cases[baseline.worst]
+        say(f"optimal control problem, relaxed: the worst case ({worst.name}) alone x {N} "
+            f"intervals ({robot_kind} robot), IPOPT")
+        alone = MinTimePlanner(model, [worst], baseline.H, baseline.reference.crossing, N=N,
+                               linear=linear)
+        relaxed = alone.plan(baseline.alone(baseline.worst), dt_export=dt_export)
+        result = relaxed if relaxed.certified else None
+    if result is None:
+        say(f"optimal control problem: {len(cases)} cases x {N} intervals ({robot_kind} "
+            "robot), IPOPT")
+        planner = MinTimePlanner(model, cases, baseline.H, baseline.reference.crossing, N=N,
+                                 linear=linear)
+        result = planner.plan(baseline, dt_export=dt_export)
     say("verification: every profile re-simulated with DOP853 on a 10x finer grid")
     profiles = [baseline.min_curve, baseline.constant_speed, result.profile]
     if baseline.reference is not baseline.min_curve:
@@ -191,6 +202,11 @@ def summary(task: Task, robot_path: Path, cases: list[Case], b: Baseline, r: Min
             "status": r.status,
             "fallback": r.fallback,
             "baseline_certified_optimal": r.certified,
+            "nlp_cases": list(r.nlp_cases),
+            "certified_by": ("" if not r.certified else "all cases"
+                             if len(r.nlp_cases) == len(cases) else
+                             f"case {r.nlp_cases[0]} alone, a relaxation of the "
+                             f"{len(cases)} cases"),
             "max_violation_m": opt.max_violation,
             "max_load_violation": opt.max_load_violation,
             "verification_grid_points": opt.grid_points,
@@ -286,7 +302,10 @@ def print_table(cases: list[Case], b: Baseline, r: MinTimeResult,
         print(f"{name:<22} {T * 1e3:12.6f} {T / ref.crossing - 1:+12.2e} "
               f"{checks[name].max_violation:16.3e}")
     print(f"constant speed {b.H / ref.crossing * 1e3:.3f} mm/s")
-    print(f"optimal: IPOPT {r.solution.status}, {r.solution.iterations} iterations, "
+    relaxed = len(r.nlp_cases) < len(cases)
+    nlp = (f"case {r.nlp_cases[0]} alone (a relaxation: it drops the other cases' constraints, "
+           f"so its T bounds every case's from below)" if relaxed else f"{len(cases)} cases")
+    print(f"optimal: IPOPT on {nlp}: {r.solution.status}, {r.solution.iterations} iterations, "
           f"build {r.build_s:.2f} s, solve {r.solution.solve_s:.2f} s, N = {N}, {dynamics} "
           f"robot; NLP T = {r.T_nlp * 1e3:.6f} ms ({r.T_nlp / ref.crossing - 1:+.2e})")
     print(f"optimal: {r.status}; gain {1 - r.crossing / ref.crossing:.2e}; load-bound "

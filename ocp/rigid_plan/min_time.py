@@ -68,6 +68,16 @@ def collocated_cases(model: ScaraModel, cases: list[Case], linear: bool = False
     return out
 
 
+def relaxation_applies(baseline: Baseline) -> bool:
+    """Whether the worst case alone is worth solving first: the baseline crosses at the worst
+    case's own step crossing (no other case holds the insertion back). That case's NLP, with
+    the other cases' constraints dropped and the same end z = H, is a relaxation: its minimum
+    time bounds the full problem's from below, so if it cannot beat the baseline (by more
+    than CERTIFY) the full problem cannot either, at an eighth of the size."""
+    return (len(baseline.cases) > 1
+            and baseline.reference.crossing <= baseline.step_crossing[baseline.worst] * (1 + 1e-9))
+
+
 @dataclass
 class MinTimeResult:
     solution: Solution
@@ -80,6 +90,7 @@ class MinTimeResult:
     status: str
     build_s: float
     solve_s: float
+    nlp_cases: tuple[str, ...] = ()  # the cases of the NLP solved (one: a relaxation)
 
 
 class MinTimePlanner:
@@ -223,4 +234,5 @@ class MinTimePlanner:
         return MinTimeResult(solution=sol, profile=profile, loads=profile.loads, T_nlp=sol.T,
                              crossing=crossing, fallback=fallback, certified=certified,
                              status=status,
-                             build_s=self.build_s, solve_s=time.perf_counter() - start)
+                             build_s=self.build_s, solve_s=time.perf_counter() - start,
+                             nlp_cases=tuple(c.name for c in self.cases))
