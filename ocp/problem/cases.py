@@ -10,7 +10,7 @@ import numpy as np
 
 from models.errors import InputError
 from models.peg_hole import MisalignedPeg
-from ocp.problem.compatibility import Structure, allowable_function, branch_function
+from ocp.problem.compatibility import Structure, allowable_at, branch_function
 from ocp.problem.task import Task
 
 
@@ -56,9 +56,7 @@ class Case(MisalignedPeg):
 
     def allowable_insertion(self, delta: np.ndarray) -> np.ndarray:
         """g_i for deflections Δ of shape (n, 3) or (3,) (Eq. 4 generalised)."""
-        delta = np.atleast_2d(delta)
-        # a Function called on n columns evaluates them all (no map to build per call)
-        return np.array(allowable_function(self.structure)(delta.T, self.parameters)).ravel()
+        return allowable_at(self.structure, np.atleast_2d(delta), self.parameters)
 
     def branches(self, delta: ca.SX | ca.MX) -> ca.SX | ca.MX:
         return branch_function(self.structure)(delta, self.parameters)

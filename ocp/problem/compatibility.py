@@ -9,11 +9,14 @@ smooth path constraints inside an optimisation (z ≤ g ⇔ z ≤ every branch).
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from functools import cache
 
 import casadi as ca
+import numpy as np
 
+from models.compiled import Columns, compiled
 from models.peg_hole import chamfer_depth, lift_up
 
 # Case parameters, in this order, for every Function below.
@@ -71,6 +74,26 @@ def allowable_function(structure: Structure) -> ca.Function:
     p = ca.SX.sym("p", len(PARAMETERS))
     g = ca.mmin(ca.vertcat(branch_function(structure)(delta, p), depth_expression(p)))
     return ca.Function("allowable_insertion", [delta, p], [g], ["delta", "p"], ["g"])
+
+
+@cache
+def allowable_columns(structure: Structure, batch: int, thread: int) -> Columns:
+    """`allowable_function` compiled (`models.compiled`, keyed by its code) and evaluated at
+    many deflections at once on numpy memory, `batch` a call: (Δ (n, 3), p) -> [g (n, 1)].
+    One per thread: its buffer holds the call's arguments (a sweep leaves a timed-out point's
+    thread running beside the next point's)."""
+    f = allowable_function(structure)
+    tag = "".join("1" if flag else "0" for flag in
+                  (structure.face_x, structure.face_y, structure.rotation))
+    return Columns(compiled([f], f"allowable_insertion_{tag}")[0], shared=[1], batch=batch)
+
+
+def allowable_at(structure: Structure, delta: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """g (Eq. 4 generalised) at deflections Δ of shape (n, 3), compiled: (n,). The baseline
+    evaluates it on whole responses and at its bisections' single points."""
+    n = len(delta)
+    batch = 8 if n <= 8 else 128 if n <= 1024 else 1024   # the padding is evaluated too
+    return allowable_columns(structure, batch, threading.get_ident())(delta, p)[0].ravel()
 
 
 def depth_expression(p):
