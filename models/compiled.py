@@ -18,6 +18,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
@@ -93,6 +94,17 @@ def _library(name: str, key: str, functions: Callable[[], list[ca.Function]],
         names = (library.with_suffix(".names")).read_text().split("\n")
     return [ca.external(n, str(library)) for n in names]
 
+
+def per_thread_buffer(threads: threading.local, function: ca.Function) -> tuple:
+    """`function`'s call buffer for the calling thread (made on its first call there): a
+    buffer holds the pointers of one call, so two threads must not share one (a sweep leaves
+    a timed-out point's thread running beside the next point's)."""
+    made = getattr(threads, "buffer", None)
+    if made is None:
+        made = threads.buffer = function.buffer()
+    return made
+
+
 class Columns:
     """A Function of vectors evaluated at many points at once: `function` mapped over
     `batch` points (its `shared` inputs the same for every point), called through CasADi's
@@ -104,12 +116,14 @@ class Columns:
 
     def __init__(self, function: ca.Function, shared: list[int], batch: int = 4096):
         self.batch, self.shared = batch, list(shared)
-        mapped = function.map(f"{function.name()}_columns", "serial", batch, self.shared, [])
-        self.buffer, self.run = mapped.buffer()
+        self.mapped = function.map(f"{function.name()}_columns", "serial", batch, self.shared,
+                                   [])
+        self._threads = threading.local()
         self.sizes = [function.size1_out(k) for k in range(function.n_out())]
         self.inputs = function.n_in()
 
     def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        buffer, run = per_thread_buffer(self._threads, self.mapped)
         B = self.batch
         n = len(next(a for k, a in enumerate(args) if k not in self.shared))
         padded = -(-n // B) * B
@@ -119,7 +133,7 @@ class Columns:
             a = np.ascontiguousarray(a, dtype=float)
             if k in self.shared:
                 a = a.ravel().copy()
-                self.buffer.set_arg(k, memoryview(a))
+                buffer.set_arg(k, memoryview(a))
             elif len(a) == padded:
                 columns[k] = a
             else:
@@ -131,10 +145,10 @@ class Columns:
         out = [np.empty((padded, size)) for size in self.sizes]
         for start in range(0, padded, B):
             for k, full in columns.items():
-                self.buffer.set_arg(k, memoryview(full[start:start + B]))
+                buffer.set_arg(k, memoryview(full[start:start + B]))
             for j, res in enumerate(out):
-                self.buffer.set_res(j, memoryview(res[start:start + B]))
-            self.run()
+                buffer.set_res(j, memoryview(res[start:start + B]))
+            run()
         return [res[:n] for res in out]
 
 
@@ -149,19 +163,20 @@ class Direct:
         for k in range(function.n_out()):
             if not function.sparsity_out(k).is_dense():
                 raise ValueError(f"{function.name()}: output {k} is not dense")
-        self.buffer, self.run = function.buffer()
+        self.function, self._threads = function, threading.local()
         self.sizes = [function.nnz_in(k) for k in range(function.n_in())]
         self.shapes = [(function.size1_out(k), function.size2_out(k))
                        for k in range(function.n_out())]
 
     def __call__(self, *args: np.ndarray | float) -> list[np.ndarray]:
+        buffer, run = per_thread_buffer(self._threads, self.function)
         kept = [np.asarray(a, dtype=float).ravel(order="F").copy() for a in args]
         for k, (a, size) in enumerate(zip(kept, self.sizes)):
             if a.size != size:
                 raise ValueError(f"input {k}: {a.size} numbers, {size} expected")
-            self.buffer.set_arg(k, memoryview(a))
+            buffer.set_arg(k, memoryview(a))
         out = [np.empty(shape, order="F") for shape in self.shapes]
         for j, res in enumerate(out):
-            self.buffer.set_res(j, memoryview(res.reshape(-1, order="F")))
-        self.run()
+            buffer.set_res(j, memoryview(res.reshape(-1, order="F")))
+        run()
         return out

@@ -9,7 +9,6 @@ smooth path constraints inside an optimisation (z ≤ g ⇔ z ≤ every branch).
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass
 from functools import cache
 
@@ -77,11 +76,9 @@ def allowable_function(structure: Structure) -> ca.Function:
 
 
 @cache
-def allowable_columns(structure: Structure, batch: int, thread: int) -> Columns:
+def allowable_columns(structure: Structure, batch: int) -> Columns:
     """`allowable_function` compiled (`models.compiled`, keyed by its code) and evaluated at
-    many deflections at once on numpy memory, `batch` a call: (Δ (n, 3), p) -> [g (n, 1)].
-    One per thread: its buffer holds the call's arguments (a sweep leaves a timed-out point's
-    thread running beside the next point's)."""
+    many deflections at once on numpy memory, `batch` a call: (Δ (n, 3), p) -> [g (n, 1)]."""
     f = allowable_function(structure)
     tag = "".join("1" if flag else "0" for flag in
                   (structure.face_x, structure.face_y, structure.rotation))
@@ -93,7 +90,7 @@ def allowable_at(structure: Structure, delta: np.ndarray, p: np.ndarray) -> np.n
     evaluates it on whole responses and at its bisections' single points."""
     n = len(delta)
     batch = 8 if n <= 8 else 128 if n <= 1024 else 1024   # the padding is evaluated too
-    return allowable_columns(structure, batch, threading.get_ident())(delta, p)[0].ravel()
+    return allowable_columns(structure, batch)(delta, p)[0].ravel()
 
 
 def depth_expression(p):
