@@ -5,6 +5,7 @@ starts, and every answer verified by the safety rule on the exact simulation."""
 from __future__ import annotations
 
 import functools
+import types
 
 import numpy as np
 import pytest
@@ -95,6 +96,73 @@ def test_unbinding_loads_give_the_z_axis_own_fastest_move(model, robot):
     exact = rest_to_rest_time(task.approach_height + insertion.final_depth, robot.v_max,
                               robot.a_max)
     assert solution.cycle_s == pytest.approx(exact, rel=1e-6)
+
+
+class OneModeHand:
+    """A hand with one loaded mode, x: m ẍ + c ẋ + k x = Fx (J0 = I; y and θz are never
+    loaded by a case misaligned in x alone). Heavily damped, so that its load follows the
+    speed without ringing: the shape of robot the stepper and the NLP take (M0, C, K, J0)."""
+
+    def __init__(self, m: float, c: float, k: float):
+        self.M0, self.C, self.K = np.diag([m, m, 1e-4]), np.diag([c, c, 1.0]), np.diag([k, k, 10.0])
+        self.J0 = np.eye(3)
+        self.robot = types.SimpleNamespace(gripper_compliance=0.0)
+
+    def natural_frequencies(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.K) / np.diag(self.M0))
+
+
+def test_one_mode_hand_at_its_load_limit_meets_the_closed_form():
+    """One case (dx only, 45°, no friction), one overdamped mode: on the chamfer the peg
+    slides sideways at δ̇ = ż / tan α, so (stiff contact, light mass) the face's normal force
+    is N = (c ż + k z) / (tan²α cos α), and N ≤ N* = (1 − margin) N_max is ż ≤ a − b z with
+    a = N* tan²α cos α / c, b = k / c. The fastest crossing rides that bound:
+    z(t) = (a / b)(1 − e^(−b t)), T* = −ln(1 − b h_c / a) / b, met at ż = a and left at
+    a − b h_c; the cycle adds the rigid approach to that speed and the in-hole move from it
+    (accelerate, brake: closed form). No profile crosses before (h_c − p_max) / a, p_max =
+    N* cos α / k_c the contact's largest penetration. From two starts IPOPT meets T*, the
+    speeds and the cycle to 1e-4 and rides the load bound."""
+    from models.contact import ContactLaw, LoadLimits
+    from ocp.contact_plan.contact_ocp import MARGIN
+
+    m, c, k, k_c = 0.07, 6187.0, 1e3, 1e8          # kg, N s/m, N/m, N/m
+    height = depth = 5e-4                          # m: the approach and the in-hole move
+    v_max, a_max = 0.1, 10.0
+    task = load_task(cases={"a": {"dx": 1, "dy": 0, "dtheta": 0}})
+    case = build_cases(task)[0]
+    insertion = InsertionTask(OneModeHand(m, c, k), [case], ContactLaw(k_c, 0.0, 0.0),
+                              LoadLimits("contact", 25.0, 25.0, 0.5, task.normal_max),
+                              height, depth, v_max, a_max)
+    h = insertion.chamfer_end
+    tan_a = case.tan_alpha
+    cos_a = 1.0 / np.sqrt(1.0 + tan_a**2)
+    N_star = (1.0 - MARGIN) * task.normal_max
+    a, b = N_star * tan_a**2 * cos_a / c, k / c
+    T_star = -np.log(1.0 - b * h / a) / b
+    v_end = a - b * h
+    T_floor = (h - N_star * cos_a / k_c) / a
+
+    def from_rest(v: float, distance: float) -> float:
+        """Rest to speed v over `distance` (or v to rest): accelerate, brake (no cruise)."""
+        peak = np.sqrt(a_max * distance + 0.5 * v**2)
+        assert peak < v_max
+        return (2.0 * peak - v) / a_max
+
+    cycle = from_rest(a, height) + T_star + from_rest(v_end, depth)
+    # the RK4 steps stay stable on the fast root of m s² + c s + k_c up to T = 2 T*
+    ocp = ContactOCP(insertion, T_max=2.0 * T_star, coefficients=4)
+    T0 = 1.5 * T_star
+    t = np.linspace(0.0, T0, 51)
+    for name, z0 in (("a line", h * t / T0), ("a smoothstep", h * smoothstep(t / T0))):
+        solution = ocp.solve(ocp.fit(t, z0, T0), name)
+        assert solution.success, (name, solution.status)
+        T = ocp.shape(solution.x)[1]
+        v_c, v_T = (float(v) for v in ocp.speeds(solution.x))
+        assert T >= T_floor
+        assert T == pytest.approx(T_star, rel=1e-4), name
+        assert v_c == pytest.approx(a, rel=1e-4) and v_T == pytest.approx(v_end, rel=1e-3), name
+        assert solution.cycle_s == pytest.approx(cycle, rel=1e-4), name
+        assert ocp.rows(solution.x).max() == pytest.approx(1.0 - MARGIN, abs=1e-5), name
 
 
 CONFIGURATIONS = {
