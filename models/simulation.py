@@ -1,13 +1,15 @@
 """Responses of the compliant robot to contact loads given in {H} (Section 3.1).
 
-CasADi's CVODES (BDF, Newton, tolerances 1e-11 relative on states scaled to order one)
-integrates the equations of motion; the paper used a 5th-order Runge–Kutta–Verner method
-(ERRATA 9). Loads are piecewise constant in time: a step is one piece, an optimiser's load
-history is one piece per interval. Between samples the state is refined by integrating from
-each constant-load run of samples by the cubic Hermite interpolant of the states and their
-rates (`Response.state_at`, scipy's CubicHermiteSpline), which is what root-finding on
-crossings uses: on the 10 µs export grid its error is (ω h)⁴/384 of a mode's amplitude, 1e-8
-for the 709 Hz wrist mode and 7e-14 for the arm's, below what the crossing times resolve.
+CasADi's CVODES (Adams–Moulton, Newton, tolerances 1e-11 relative on states scaled to order
+one) integrates the equations of motion (not stiff under constant loads: Adams' high orders
+are faster and more accurate than BDF here, MODEL.md §8); the paper used a 5th-order
+Runge–Kutta–Verner method (ERRATA 9). Loads are piecewise constant in time: a step is one
+piece, an optimiser's load history is one piece per interval. Between samples the state is
+refined by integrating from each constant-load run of samples by the cubic Hermite
+interpolant of the states and their rates (`Response.state_at`, scipy's CubicHermiteSpline),
+which is what root-finding on crossings uses: on the 10 µs export grid its error is (ω
+h)⁴/384 of a mode's amplitude, 1e-8 for the 709 Hz wrist mode and 7e-14 for the arm's, below
+what the crossing times resolve.
 """
 
 from __future__ import annotations
@@ -63,7 +65,8 @@ class Simulator:
         else:
             rhs = compiled[0](S * xs, w, ca.DM(self.numbers)) / S
             self._rates = Columns(compiled[0], shared=[1, 2], batch=256)
-        self._opts = {"reltol": reltol, "abstol": ABSTOL * reltol / RELTOL, "max_num_steps": 500000}
+        self._opts = {"reltol": reltol, "abstol": ABSTOL * reltol / RELTOL, "max_num_steps": 500000,
+                      "linear_multistep_method": "adams"}
         # time scaled by dt so that one integrator serves any interval length
         self._flow = ca.integrator("flow", "cvodes",
                                    {"x": xs, "p": ca.vertcat(w, dt), "ode": dt * rhs},

@@ -66,9 +66,12 @@ def test_fatrop_solves_the_nlp_ipopt_solves():
     certify the baseline, and at the hole of MODEL.md §17."""
     for extra in ({}, AWAY):
         model, cases, b = _point(**extra)
+        # IPOPT to its own tol: at §17's hole its "acceptable level" stop (15 iterations
+        # within 1e-6) left T 2e-7 above FATROP's
         plans = {solver: MinTimePlanner(model, cases, b.H, b.reference.crossing, N=20,
-                                        linear=True, solver=solver).plan(b)
-                 for solver in ("ipopt", "fatrop")}
+                                        linear=True, solver=solver, options=options).plan(b)
+                 for solver, options in (("ipopt", {"ipopt.acceptable_iter": 0}),
+                                         ("fatrop", None))}
         assert all(r.solution.success for r in plans.values()), plans["fatrop"].status
         assert plans["fatrop"].T_nlp == pytest.approx(plans["ipopt"].T_nlp, rel=1e-7)
         assert plans["fatrop"].certified == plans["ipopt"].certified
