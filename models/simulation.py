@@ -7,9 +7,9 @@ Runge–Kutta–Verner method (ERRATA 9). Loads are piecewise constant in time: 
 piece, an optimiser's load history is one piece per interval. Between samples the state is
 refined by integrating from each constant-load run of samples by the cubic Hermite
 interpolant of the states and their rates (`Response.state_at`, scipy's CubicHermiteSpline),
-which is what root-finding on crossings uses: on the 10 µs export grid its error is (ω
-h)⁴/384 of a mode's amplitude, 1e-8 for the 709 Hz wrist mode and 7e-14 for the arm's, below
-what the crossing times resolve.
+which is what root-finding on crossings uses: on the 10 µs export grid its error is
+(ω h)⁴/384 of a mode's amplitude, 1e-8 for the 709 Hz wrist mode and 7e-14 for the arm's,
+below what the crossing times resolve.
 """
 
 from __future__ import annotations
