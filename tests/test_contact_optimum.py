@@ -5,6 +5,7 @@ starts, and every answer verified by the safety rule on the exact simulation."""
 from __future__ import annotations
 
 import functools
+import itertools
 import types
 
 import numpy as np
@@ -121,7 +122,7 @@ def test_one_mode_hand_at_its_load_limit_meets_the_closed_form():
     a − b h_c; the cycle adds the rigid approach to that speed and the in-hole move from it
     (accelerate, brake: closed form). No profile crosses before (h_c − p_max) / a, p_max =
     N* cos α / k_c the contact's largest penetration. From two starts IPOPT meets T*, the
-    speeds and the cycle to 1e-4 and rides the load bound."""
+    speeds and the cycle to 1e-4 and rides the load bound, with either solver."""
     from models.contact import ContactLaw, LoadLimits
     from ocp.contact_plan.contact_ocp import MARGIN
 
@@ -150,11 +151,13 @@ def test_one_mode_hand_at_its_load_limit_meets_the_closed_form():
 
     cycle = from_rest(a, height) + T_star + from_rest(v_end, depth)
     # the RK4 steps stay stable on the fast root of m s² + c s + k_c up to T = 2 T*
-    ocp = ContactOCP(insertion, T_max=2.0 * T_star, coefficients=4)
     T0 = 1.5 * T_star
     t = np.linspace(0.0, T0, 51)
-    for name, z0 in (("a line", h * t / T0), ("a smoothstep", h * smoothstep(t / T0))):
+    for solver, name in itertools.product(("sqpmethod", "ipopt"), ("a line", "a smoothstep")):
+        ocp = ContactOCP(insertion, T_max=2.0 * T_star, coefficients=4, solver=solver)
+        z0 = h * (t / T0 if name == "a line" else smoothstep(t / T0))
         solution = ocp.solve(ocp.fit(t, z0, T0), name)
+        name = f"{solver} from {name}"
         assert solution.success, (name, solution.status)
         T = ocp.shape(solution.x)[1]
         v_c, v_T = (float(v) for v in ocp.speeds(solution.x))
@@ -173,12 +176,10 @@ CONFIGURATIONS = {
 }
 
 
-# Which local optimum or failure a start reaches moves with changes of the constraints far
-# below their precision (MODEL.md §18): at 45 deg the four starts reach optima up to 2.5 %
-# apart (161.78, 162.57, 165.77 ms with 500 RK4 steps; all four 165.77 with 1500, where a
-# 1e-9 change moved the answer to 161.78), and at the moved hole one start ends unverified.
-# A known defect of the multi-start, kept as expected failures (not strict: which start goes
-# where depends on the machine's floating point) so that a fix shows.
+# With IPOPT (limited-memory Hessian) the starts reached local optima up to 2.5 % apart and
+# a 1e-9 change of the inputs moved the answer by 2.4 %; the active-set SQP reaches one answer
+# from every start at all three configurations (MODEL.md §18). At the moved hole the slowest
+# smooth start still stops at a slower point that the rule rejects.
 PERTURBED_AT = "45 deg, paper's hole"
 A_START_FAILS_AT = "45 deg, hole (-0.082, 0.490) m"
 REFERENCE_AT = "30 deg, paper's hole"   # the per-case references at one configuration (CI time)
@@ -240,19 +241,17 @@ def test_optimum_is_verified_and_beats_the_heuristics(config):
 
 @pytest.mark.parametrize("config", [
     pytest.param(c, marks=pytest.mark.xfail(
-        strict=False, reason="one start ends Infeasible_Problem_Detected (MODEL.md §18); "
-        "which start fails depends on the machine's floating point, so not strict"))
+        strict=False, reason="the slowest smooth start stops at a slower point (209 ms) that "
+        "the rule finds unsafe (MODEL.md §18); not strict: which start, if any, depends on "
+        "the machine's floating point"))
     if c == A_START_FAILS_AT else c for c in CONFIGURATIONS])
 def test_every_start_gives_a_verified_answer(config):
-    """Each of the four starts ends in an answer IPOPT solved and the rule verifies."""
+    """Each of the four starts ends in an answer the solver solved and the rule verifies."""
     opt = optimum_at(config)[-1]
     assert all(r.report["success"] and r.safe for r in opt.runs)
 
 
-@pytest.mark.parametrize("config", [
-    pytest.param(c, marks=pytest.mark.xfail(
-        strict=False, reason="the starts reach local optima up to 2.5 % apart (MODEL.md §18)"))
-    if c == PERTURBED_AT else c for c in CONFIGURATIONS])
+@pytest.mark.parametrize("config", list(CONFIGURATIONS))
 def test_every_start_reaches_the_same_answer(config):
     """From each of the four starts the verified answer lies within 1 % of the best."""
     opt = optimum_at(config)[-1]
@@ -261,10 +260,6 @@ def test_every_start_reaches_the_same_answer(config):
     assert opt.spread <= 0.01
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "a known defect (MODEL.md §18): IPOPT's path through the local optima is chaotic; with "
-    "1500 RK4 steps a 1e-9 change sent one start to another optimum 2.4 % faster, with 500 "
-    "the best start reaches that one both ways; which way it goes depends on the machine"))
 def test_the_answer_does_not_move_with_its_inputs_by_1e_9():
     """Cases a and d: the misalignment and the stiffness of joint 1 changed by 1e-9 relative
     move the contact optimum's cycle by less than 0.1 % (the whole procedure: the searches for

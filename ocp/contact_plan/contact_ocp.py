@@ -1,4 +1,4 @@
-"""The fastest safe insertion as an NLP solved by IPOPT: the contact-consistent minimum-time
+"""The fastest safe insertion as an NLP: the contact-consistent minimum-time
 cycle of every case at once, by direct single shooting through the compiled stepper.
 
     variables    T, the chamfer phase's duration, and z(t) = h_c φ(t/T), φ a clamped cubic
@@ -15,10 +15,11 @@ cycle of every case at once, by direct single shooting through the compiled step
                  ż ≤ v_max and |z̈| ≤ a_max at 101 points, v_c within what the approach
                  reaches and ż(T) within what can stop at the final depth; the coefficients
                  non-decreasing
-    solver       IPOPT with exact first derivatives (forward differentiation through the
-                 steps) and a limited-memory Hessian; the load rows enter screened: those
-                 that reach SCREEN at the start, then any that a solution breaks, re-solved
-                 from that solution until none does
+    solver       an active-set SQP (CasADi's sqpmethod, its QPs by DAQP; IPOPT as an
+                 option) with exact first derivatives (forward differentiation through the
+                 steps) and a limited-memory (BFGS) Hessian; the load rows enter screened:
+                 those that reach SCREEN at the start, then any that a solution breaks,
+                 re-solved from that solution until none does
 
 The answer is verified by the safety rule on the exact simulation (`ocp.contact_plan.safety`:
 CVODES, the nonlinear robot, the unsmoothed law); only a verified answer is handed out.
@@ -46,7 +47,7 @@ from ocp.contact_plan.moves import approach_time
 from ocp.contact_plan.safety import Verdict
 from ocp.contact_plan.strategies import Strategy, strategy
 
-COEFFICIENTS = 6     # of the B-spline φ: more make IPOPT's path through the ringing erratic
+COEFFICIENTS = 6     # of the B-spline φ: more make the path through the ringing erratic
 STEPS = 500          # RK4 steps over the chamfer phase (54 µs at 27 ms; MODEL.md §18)
 EVERY = 1            # load rows at every step
 SMOOTH = 2e-8        # m: the contact's smoothing inside the optimiser (k_c ε/2 = 0.1 N)
@@ -55,7 +56,30 @@ MARGIN = 0.01        # the optimiser plans within 1 − MARGIN of every allowabl
                      # (0.43 % of a peak, 0.11 % of a bound; MODEL.md §18)
 SCREEN = 0.5         # a load row enters the NLP once it reaches this
 SAMPLES = 2001       # samples of the profile handed out (linear in between)
-IPOPT_OPTIONS = {
+# The NLP has a handful of variables and thousands of path constraints, neighbouring steps'
+# rows nearly parallel: an active-set SQP (CasADi's sqpmethod, each QP by DAQP, a dense dual
+# active-set solver) keeps the binding rows explicit and reaches the same optimum from every
+# start, where IPOPT's interior point with a limited-memory Hessian wandered into different
+# local optima, or none, with rounding-level changes of its start (MODEL.md §18)
+SOLVER = "sqpmethod"
+SQP_OPTIONS = {
+    "hessian_approximation": "limited-memory",   # damped BFGS, dense: K variables
+    "qpsol": "daqp",
+    "qpsol_options": {"error_on_fail": False},
+    "max_iter": 300,
+    "tol_pr": 1e-9,      # on the rows (order one) and the scaled energies
+    "tol_du": 1e-7,      # on the cycle / T_ref: as IPOPT's tol
+    "error_on_fail": False,
+    "show_eval_warnings": False,   # NaN at a trial point is the line search's to reject
+    "print_header": False,
+    "print_iteration": False,
+    "print_status": False,
+    "print_time": False,
+}
+STALLED = "Search_Direction_Becomes_Too_Small"   # sqpmethod: the QP's step below 1e-10
+STALLED_FEASIBLE = 1e-5  # a stalled solve counts as solved within this of every bound (of the
+                         # allowable, inside the margin's 1e-2; the rule judges the answer)
+IPOPT_OPTIONS = {        # solver="ipopt": the interior point, kept to compare with
     "ipopt.hessian_approximation": "limited-memory",
     "ipopt.tol": 1e-7,
     "ipopt.acceptable_tol": 1e-5,
@@ -63,6 +87,7 @@ IPOPT_OPTIONS = {
     "ipopt.print_level": 0,
     "ipopt.sb": "yes",
     "print_time": False,
+    "show_eval_warnings": False,
 }
 
 
@@ -118,7 +143,7 @@ class Shooting(ca.Callback):
             self._last = (x.tobytes(), np.r_[rows.ravel(order="F"), energy.ravel()], J)
         return self._last[1], self._last[2]
 
-    # IPOPT's calls pass their numbers as buffers: no DM is made of the rows or their
+    # The solver's calls pass their numbers as buffers: no DM is made of the rows or their
     # Jacobian (for eight cases, 36 000 rows by five columns at every iterate)
     def has_eval_buffer(self) -> bool:
         return True
@@ -200,6 +225,7 @@ class ContactOCP:
     margin: float = MARGIN
     steps: int = STEPS
     every: int = EVERY
+    solver: str = SOLVER      # "sqpmethod" or "ipopt"
     shoot: Shooting = field(init=False)
 
     def __post_init__(self) -> None:
@@ -300,11 +326,12 @@ class ContactOCP:
         n_rows = screened.size
         ubg = np.r_[np.full(n_rows, 1.0 - self.margin), np.zeros(g.shape[0] - n_rows)]
         nlp = {"x": x, "f": self.cycle(x) / self.T_ref, "g": g}
-        return ca.nlpsol("contact_ocp", "ipopt", nlp, IPOPT_OPTIONS), ubg, \
+        options = IPOPT_OPTIONS if self.solver == "ipopt" else SQP_OPTIONS
+        return ca.nlpsol("contact_ocp", self.solver, nlp, options), ubg, \
             np.full(g.shape[0], -np.inf)
 
     def solve(self, x0: np.ndarray, start: str, rounds: int = 5) -> OCPSolution:
-        """IPOPT from x0, with the load rows screened (module docstring)."""
+        """The solver from x0, with the load rows screened (module docstring)."""
         began = time.perf_counter()
         screened = np.flatnonzero(self.rows(x0) >= SCREEN)
         x, iterations, stats = x0, 0, {}
@@ -324,6 +351,11 @@ class ContactOCP:
                 break
             screened = np.union1d(screened, np.flatnonzero(rows >= SCREEN))
         success = bool(stats.get("success", False))
+        if stats.get("return_status") == STALLED:
+            # the QP's step vanished: the QP's own KKT point at zero step is the NLP's
+            # first-order one, if the point is feasible
+            excess = float(np.max(np.array(sol["g"]).ravel() - ubg, initial=0.0))
+            success = excess <= STALLED_FEASIBLE
         return OCPSolution(start, x, float(self.cycle(x)), str(stats.get("return_status", "")),
                            success, iterations, time.perf_counter() - began, int(screened.size),
                            round_)

@@ -1,6 +1,6 @@
 """The fastest safe insertion: the contact-consistent minimum-time NLP (`contact_ocp`) solved by
-IPOPT from several starts, each answer verified by the safety rule, the fastest verified one
-handed out.
+an active-set SQP from several starts, each answer verified by the safety rule, the fastest
+verified one handed out.
 
 Starts: the paper's strategy made safe and the largest safe constant speed (each fitted to
 the NLP's family of profiles), and smooth shapes over fractions of the former's crossing
@@ -45,7 +45,7 @@ def smoothstep(s: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Run:
-    """One start's IPOPT solve and the verdict on its answer."""
+    """One start's solve and the verdict on its answer."""
 
     start: str
     start_cycle_s: float
@@ -73,7 +73,7 @@ class ContactOptimum:
         return float(max(cycles) / min(cycles) - 1.0)
 
     def report(self) -> dict:
-        return {"method": "direct single shooting through the compiled stepper, IPOPT with "
+        return {"method": "direct single shooting through the compiled stepper, SQP (DAQP) with "
                           "exact first derivatives, load rows as path constraints, the energy "
                           "bound at the chamfer's end as a constraint; every start verified",
                 "crossing_s": float(self.strategy.crossing_s),
@@ -114,7 +114,7 @@ _WORKER: dict = {}
 
 
 def _solve_start(item: tuple[str, np.ndarray]) -> Run:
-    """One start (in a worker process, or here): IPOPT on each stage's family from the last
+    """One start (in a worker process, or here): the solver on each stage's family from the last
     stage's answer, then the rule on the answer."""
     ocps: list[ContactOCP] = _WORKER["ocps"]
     task = ocps[0].task

@@ -131,7 +131,7 @@ def recommended_plan(task: InsertionTask, baseline: Baseline, servo_hz: float | 
     stepper = ContactStepper(task.model, task.cases, task.law, task.limits)
     say("the paper's strategy made safe: the largest safe cap on the min-curve's speed")
     paper_safe, cap = largest_safe_cap(task, baseline.min_curve, baseline.H, stepper=stepper)
-    say(f"the contact-consistent optimum: {len(task.cases)} cases, IPOPT from the paper's "
+    say(f"the contact-consistent optimum: {len(task.cases)} cases, SQP from the paper's "
         "strategy made safe and smooth shapes")
     optimum = contact_optimum(task, paper_safe, say=say, reference=reference)
     s, verdict = optimum.strategy, optimum.verdict
