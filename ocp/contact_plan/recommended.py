@@ -8,10 +8,12 @@ whole profile, approach included, is sampled for the controller; resampled at a 
 it is judged by the rule again, since the controller follows the samples linearly.
 
 Safe for every part (`robust_plan`): the plan is searched over the whole misalignment box
-(`ocp.contact_plan.robustness`). If the optimum of the task's cases is not safe there, it is
-played slower, and the paper's strategy made safe is capped lower, each stepped by the worst
-ratio found until the search finds nothing over the allowable, and the faster of the two is
-handed out instead; if neither gets there, nothing is. The search samples and climbs: it
+(`ocp.contact_plan.robustness`). If the optimum of the task's cases is not safe there, the
+optimiser's other verified answers (other local optima) are searched too (one safe there is
+a candidate as it is), the one whose first slower step is fastest is played slower, and the
+paper's strategy made safe is capped lower, each stepped by the worst ratio found until the
+search finds nothing over the allowable, and the fastest candidate is handed out instead; if
+none gets there, nothing is. The search samples and climbs: it
 finds the worst points it can, it does not prove there are none.
 """
 
@@ -24,7 +26,7 @@ import numpy as np
 
 from models.contact_stepper import ContactStepper
 from models.errors import InfeasibleError, InputError
-from ocp.contact_plan.contact_optimum import ContactOptimum, contact_optimum
+from ocp.contact_plan.contact_optimum import ContactOptimum, Run, contact_optimum
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.moves import approach_profile, approach_time
 from ocp.contact_plan.robustness import (
@@ -156,6 +158,29 @@ def slowed(task: InsertionTask, s: Strategy, factor: float) -> Strategy:
                     float(approach_time(v_c, task.height, task.v_max, task.a_max)))
 
 
+def _step_factor(found: ContactSearch) -> float:
+    """How much slower the next step plays: the worst ratio found, aimed ROBUST_MARGIN below
+    the allowable (the loads grow about linearly with the speed)."""
+    return max(found.worst_ratio, found.exact_ratio or 0.0, 1.0) / (1.0 - ROBUST_MARGIN)
+
+
+def _first_step(task: InsertionTask, s: Strategy, found: ContactSearch) -> Strategy:
+    return slowed(task, s, _step_factor(found))
+
+
+def _other_answers(plan: Recommendation) -> list[Run]:
+    """The optimiser's verified answers other than the plan's, one per distinct cycle (1e-6
+    relative), fastest first."""
+    if plan.optimum is None:
+        return []
+    kept, out = [plan.optimum.strategy.cycle_s], []
+    for r in sorted((r for r in plan.optimum.runs if r.safe), key=lambda r: r.strategy.cycle_s):
+        if all(abs(r.strategy.cycle_s / k - 1.0) > 1e-6 for k in kept):
+            kept.append(r.strategy.cycle_s)
+            out.append(r)
+    return out
+
+
 def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
                 plan: Recommendation, box: MisalignmentBox, steps: int = ROBUST_STEPS,
                 samples: int = SAMPLES, starts: int = REFINE_STARTS,
@@ -193,18 +218,43 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
     first = found.worst_ratio
     # slowed from the plan as optimised (not as resampled): each step is resampled anew
     base = plan.optimum.strategy if plan.optimum is not None else plan.strategy
+    base_found = found
+    # the optimiser's other verified answers (other local optima) can be more robust: each is
+    # searched too, and the one whose first slower step would be fastest is played slower
+    best: tuple[Strategy, Verdict, ContactSearch, str] | None = None
+    for run in _other_answers(plan):
+        other, verdict = run.strategy, run.verdict
+        s = other
+        if plan.servo_hz is not None:
+            s = resample(task, other, plan.servo_hz)
+            verdict = task.verdict(s.t, s.z)
+            if not verdict.safe:
+                continue
+        say(f"the misalignment box against another verified answer, cycle "
+            f"{s.cycle_s * 1e3:.2f} ms")
+        other_found = search(s)
+        taken.append({"family": "another verified answer", "plan": s.name,
+                      "cycle_s": float(s.cycle_s), "verdict": verdict.status,
+                      "worst_ratio": other_found.worst_ratio, "exceed": other_found.exceed})
+        if other_found.safe:
+            if best is None or s.cycle_s < best[0].cycle_s:
+                best = (s, verdict, other_found, "another verified answer")
+                for step in taken:
+                    step.pop("handed_out", None)
+                taken[-1]["handed_out"] = True
+        elif _first_step(task, other, other_found).cycle_s < \
+                _first_step(task, base, base_found).cycle_s:
+            base, base_found = other, other_found
     families = {
         "the plan played slower": (1.0, lambda x: slowed(task, base, x), 1),
         "the paper's strategy made safe, capped lower": (
             plan.cap, lambda x: stop_and_cross_strategy(
                 task, speed_capped(baseline.min_curve, x, task.a_max, baseline.H)), -1),
     }
-    best: tuple[Strategy, Verdict, ContactSearch, str] | None = None
     for family, (x, make, sense) in families.items():
-        last = found
+        last = base_found if family == "the plan played slower" else found
         for _ in range(steps):
-            factor = max(last.worst_ratio, last.exact_ratio or 0.0, 1.0) / (1.0 - ROBUST_MARGIN)
-            x = x * factor ** sense
+            x = x * _step_factor(last) ** sense
             s = make(x)
             if plan.servo_hz is not None:
                 s = resample(task, s, plan.servo_hz)
@@ -232,9 +282,13 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
     s, verdict, found, family = best
     dt = 1.0 / plan.servo_hz if plan.servo_hz else 1e-4
     t, z = whole_motion(task, s, dt)
-    basis = (f"{family} ({s.name}) to be safe over the misalignment box; the optimum of the "
-             f"task's cases, {plan.strategy.cycle_s * 1e3:.2f} ms, reaches {first:.3f} of the "
-             f"allowable there")
+    origin = ""
+    if family == "the plan played slower" and plan.optimum is not None \
+            and base is not plan.optimum.strategy:
+        origin = f", from the optimiser's other verified answer of {base.cycle_s * 1e3:.2f} ms"
+    basis = (f"{family} ({s.name}{origin}) to be safe over the misalignment box; the optimum "
+             f"of the task's cases, {plan.strategy.cycle_s * 1e3:.2f} ms, reaches {first:.3f} "
+             f"of the allowable there")
     robust = Recommendation(s, verdict, plan.optimum, plan.paper_safe, plan.cap, t, z,
                             plan.servo_hz, basis, found.summary())
     return robust, found, taken
