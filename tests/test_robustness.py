@@ -294,3 +294,20 @@ def test_a_climb_is_the_same_whatever_ran_before_and_its_warm_bounds_match_cold_
     assert checker.warm is None                    # outside a climb: no warm start
     cold = checker.ratio(first[0])
     assert abs(first[1] - cold) <= 2 * BOUND_PRECISION * cold
+
+
+def test_other_answers_are_the_distinct_verified_ones_fastest_first():
+    """The robust hand-out searches the optimiser's other verified answers: one per distinct
+    cycle (1e-6 relative), fastest first, not the plan's own, not an unverified one."""
+    from types import SimpleNamespace
+
+    from ocp.contact_plan.recommended import _other_answers
+
+    def run(cycle: float, safe: bool = True) -> SimpleNamespace:
+        return SimpleNamespace(strategy=SimpleNamespace(cycle_s=cycle), safe=safe)
+
+    runs = [run(0.17149), run(0.17014), run(0.17149 * (1 + 1e-9)), run(0.1702, safe=False),
+            run(0.1716), run(0.17014 * (1 + 5e-7))]
+    plan = SimpleNamespace(optimum=SimpleNamespace(strategy=runs[1].strategy, runs=runs))
+    assert [r.strategy.cycle_s for r in _other_answers(plan)] == [0.17149, 0.1716]
+    assert _other_answers(SimpleNamespace(optimum=None)) == []
