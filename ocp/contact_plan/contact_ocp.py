@@ -343,7 +343,16 @@ class ContactOCP:
             sol = solver(x0=np.clip(x, lbx, ubx), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
             stats = solver.stats()
             iterations += int(stats.get("iter_count", 0))
-            x = np.array(sol["x"]).ravel()
+            found = np.array(sol["x"]).ravel()
+            if not (np.all(np.isfinite(found)) and np.all(found >= lbx - 1e-9)
+                    and np.all(found <= ubx + 1e-9)):
+                # a failed QP can leave the SQP at a point outside the bounds: not an answer;
+                # the round's start stands, marked as failed
+                stats = {**stats, "success": False, "return_status":
+                         f"{stats.get('return_status', '')} (left the bounds; start kept)"}
+                sol = None
+                break
+            x = found
             rows = self.rows(x)
             broken = np.flatnonzero(rows > 1.0 - self.margin + 1e-6)
             missing = np.setdiff1d(broken, screened)
@@ -351,7 +360,7 @@ class ContactOCP:
                 break
             screened = np.union1d(screened, np.flatnonzero(rows >= SCREEN))
         success = bool(stats.get("success", False))
-        if stats.get("return_status") == STALLED:
+        if sol is not None and stats.get("return_status") == STALLED:
             # the QP's step vanished: the QP's own KKT point at zero step is the NLP's
             # first-order one, if the point is feasible
             excess = float(np.max(np.array(sol["g"]).ravel() - ubg, initial=0.0))
