@@ -27,7 +27,11 @@ CVODES, the nonlinear robot, the unsmoothed law); only a verified answer is hand
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -57,15 +61,16 @@ MARGIN = 0.01        # the optimiser plans within 1 − MARGIN of every allowabl
 SCREEN = 0.5         # a load row enters the NLP once it reaches this
 SAMPLES = 2001       # samples of the profile handed out (linear in between)
 # The NLP has a handful of variables and thousands of path constraints, neighbouring steps'
-# rows nearly parallel: an active-set SQP (CasADi's sqpmethod, each QP by DAQP, a dense dual
-# active-set solver) keeps the binding rows explicit and reaches the same optimum from every
-# start, where IPOPT's interior point with a limited-memory Hessian wandered into different
-# local optima, or none, with rounding-level changes of its start (MODEL.md §18)
+# rows nearly parallel: an active-set SQP (CasADi's sqpmethod, each QP by qpOASES, whose
+# online active set copes with the nearly dependent rows where DAQP's QPs failed) keeps the
+# binding rows explicit and reaches the same optimum from every start, where IPOPT's interior
+# point with a limited-memory Hessian wandered into different local optima, or none, with
+# rounding-level changes of its start (MODEL.md §18)
 SOLVER = "sqpmethod"
 SQP_OPTIONS = {
     "hessian_approximation": "limited-memory",   # damped BFGS, dense: K variables
-    "qpsol": "daqp",
-    "qpsol_options": {"error_on_fail": False},
+    "qpsol": "qpoases",
+    "qpsol_options": {"printLevel": "none", "error_on_fail": False},
     "max_iter": 300,
     "tol_pr": 1e-9,      # on the rows (order one) and the scaled energies
     "tol_du": 1e-7,      # on the cycle / T_ref: as IPOPT's tol
@@ -190,6 +195,22 @@ class ShootingJacobian(ca.Callback):
         return 0
 
 
+@contextlib.contextmanager
+def quiet_stdout() -> Iterator[None]:
+    """The process's stdout closed to C code for a while: qpOASES prints its licence banner
+    whenever a solver is made, whatever its print level (every other output of the solve is
+    switched off)."""
+    sys.stdout.flush()
+    kept = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(kept, 1)
+        os.close(kept)
+
+
 @dataclass
 class OCPSolution:
     start: str
@@ -303,7 +324,12 @@ class ContactOCP:
     def energies(self, x: np.ndarray) -> np.ndarray:
         return np.array(self.shoot(x)).ravel()[self.shoot.n_rows:]
 
-    def _solver(self, screened: np.ndarray) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    @staticmethod
+    def _within(x: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> bool:
+        return bool(np.all(np.isfinite(x)) and np.all(x >= lbx - 1e-9) and np.all(x <= ubx + 1e-9))
+
+    def _solver(self, screened: np.ndarray, solver: str | None = None
+                ) -> tuple[ca.Function, np.ndarray, np.ndarray]:
         task = self.task
         x = ca.MX.sym("x", self.coefficients - 1)
         out = self.shoot(x)
@@ -326,8 +352,9 @@ class ContactOCP:
         n_rows = screened.size
         ubg = np.r_[np.full(n_rows, 1.0 - self.margin), np.zeros(g.shape[0] - n_rows)]
         nlp = {"x": x, "f": self.cycle(x) / self.T_ref, "g": g}
-        options = IPOPT_OPTIONS if self.solver == "ipopt" else SQP_OPTIONS
-        return ca.nlpsol("contact_ocp", self.solver, nlp, options), ubg, \
+        solver = solver or self.solver
+        options = IPOPT_OPTIONS if solver == "ipopt" else SQP_OPTIONS
+        return ca.nlpsol("contact_ocp", solver, nlp, options), ubg, \
             np.full(g.shape[0], -np.inf)
 
     def solve(self, x0: np.ndarray, start: str, rounds: int = 5) -> OCPSolution:
@@ -339,15 +366,24 @@ class ContactOCP:
         lbx = np.r_[np.full(K - 2, 0.0), 1e-3 * self.T_max / self.T_ref]
         ubx = np.r_[np.full(K - 2, 1.0), self.T_max / self.T_ref]
         for round_ in range(1, rounds + 1):  # noqa: B007 - reported after the loop
-            solver, ubg, lbg = self._solver(screened)
-            sol = solver(x0=np.clip(x, lbx, ubx), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            with quiet_stdout():
+                solver, ubg, lbg = self._solver(screened)
+                sol = solver(x0=np.clip(x, lbx, ubx), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
             stats = solver.stats()
             iterations += int(stats.get("iter_count", 0))
             found = np.array(sol["x"]).ravel()
-            if not (np.all(np.isfinite(found)) and np.all(found >= lbx - 1e-9)
-                    and np.all(found <= ubx + 1e-9)):
+            if not self._within(found, lbx, ubx) and self.solver != "ipopt":
                 # a failed QP can leave the SQP at a point outside the bounds: not an answer;
-                # the round's start stands, marked as failed
+                # the round is solved again by IPOPT from its start
+                failed = str(stats.get("return_status", ""))
+                solver, ubg, lbg = self._solver(screened, "ipopt")
+                sol = solver(x0=np.clip(x, lbx, ubx), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+                stats = {**solver.stats()}
+                stats["return_status"] = f"{stats.get('return_status', '')} (IPOPT, after " \
+                                         f"the SQP's {failed})"
+                iterations += int(stats.get("iter_count", 0))
+                found = np.array(sol["x"]).ravel()
+            if not self._within(found, lbx, ubx):
                 stats = {**stats, "success": False, "return_status":
                          f"{stats.get('return_status', '')} (left the bounds; start kept)"}
                 sol = None
@@ -360,7 +396,7 @@ class ContactOCP:
                 break
             screened = np.union1d(screened, np.flatnonzero(rows >= SCREEN))
         success = bool(stats.get("success", False))
-        if sol is not None and stats.get("return_status") == STALLED:
+        if sol is not None and str(stats.get("return_status")) == STALLED:
             # the QP's step vanished: the QP's own KKT point at zero step is the NLP's
             # first-order one, if the point is feasible
             excess = float(np.max(np.array(sol["g"]).ravel() - ubg, initial=0.0))
