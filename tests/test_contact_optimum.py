@@ -179,7 +179,7 @@ CONFIGURATIONS = {
 # With IPOPT (limited-memory Hessian) the starts reached local optima up to 2.5 % apart and
 # a 1e-9 change of the inputs moved the answer by 2.4 %; the active-set SQP reaches one answer
 # from every start at all three configurations (MODEL.md §18). At the moved hole the slowest
-# smooth start still stops at a slower point that the rule rejects.
+# smooth start stopped at a slower point that the rule rejected, with DAQP's QPs.
 PERTURBED_AT = "45 deg, paper's hole"
 A_START_FAILS_AT = "45 deg, hole (-0.082, 0.490) m"
 REFERENCE_AT = "30 deg, paper's hole"   # the per-case references at one configuration (CI time)
@@ -241,9 +241,9 @@ def test_optimum_is_verified_and_beats_the_heuristics(config):
 
 @pytest.mark.parametrize("config", [
     pytest.param(c, marks=pytest.mark.xfail(
-        strict=False, reason="the slowest smooth start stops at a slower point (209 ms) that "
-        "the rule finds unsafe (MODEL.md §18); not strict: which start, if any, depends on "
-        "the machine's floating point"))
+        strict=False, reason="with IPOPT, and with the SQP's QPs by DAQP, one or two starts "
+        "gave no verified answer here (MODEL.md §18); with qpOASES all four do: not strict "
+        "until that holds on other machines"))
     if c == A_START_FAILS_AT else c for c in CONFIGURATIONS])
 def test_every_start_gives_a_verified_answer(config):
     """Each of the four starts ends in an answer the solver solved and the rule verifies."""
