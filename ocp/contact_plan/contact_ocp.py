@@ -15,11 +15,12 @@ cycle of every case at once, by direct single shooting through the compiled step
                  ż ≤ v_max and |z̈| ≤ a_max at 101 points, v_c within what the approach
                  reaches and ż(T) within what can stop at the final depth; the coefficients
                  non-decreasing
-    solver       an active-set SQP (CasADi's sqpmethod, its QPs by DAQP; IPOPT as an
-                 option) with exact first derivatives (forward differentiation through the
-                 steps) and a limited-memory (BFGS) Hessian; the load rows enter screened:
-                 those that reach SCREEN at the start, then any that a solution breaks,
-                 re-solved from that solution until none does
+    solver       an active-set SQP (CasADi's sqpmethod, its QPs by qpOASES; IPOPT as an
+                 option, and for a round whose SQP fails) with exact first derivatives
+                 (forward differentiation through the steps) and a limited-memory (BFGS)
+                 Hessian; the load rows enter screened: those that reach SCREEN at the
+                 start, then any that a solution breaks, re-solved from that solution until
+                 none does
 
 The answer is verified by the safety rule on the exact simulation (`ocp.contact_plan.safety`:
 CVODES, the nonlinear robot, the unsmoothed law); only a verified answer is handed out.
@@ -357,6 +358,14 @@ class ContactOCP:
         return ca.nlpsol("contact_ocp", solver, nlp, options), ubg, \
             np.full(g.shape[0], -np.inf)
 
+    def _round(self, screened: np.ndarray, x: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
+               solver: str | None = None) -> tuple[dict, dict, np.ndarray]:
+        """One solve on the screened rows from x: (its result, its stats, the rows' ubg)."""
+        with quiet_stdout():
+            nlp, ubg, lbg = self._solver(screened, solver)
+            sol = nlp(x0=np.clip(x, lbx, ubx), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        return sol, dict(nlp.stats()), ubg
+
     def solve(self, x0: np.ndarray, start: str, rounds: int = 5) -> OCPSolution:
         """The solver from x0, with the load rows screened (module docstring)."""
         began = time.perf_counter()
@@ -366,19 +375,14 @@ class ContactOCP:
         lbx = np.r_[np.full(K - 2, 0.0), 1e-3 * self.T_max / self.T_ref]
         ubx = np.r_[np.full(K - 2, 1.0), self.T_max / self.T_ref]
         for round_ in range(1, rounds + 1):  # noqa: B007 - reported after the loop
-            with quiet_stdout():
-                solver, ubg, lbg = self._solver(screened)
-                sol = solver(x0=np.clip(x, lbx, ubx), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-            stats = solver.stats()
+            sol, stats, ubg = self._round(screened, x, lbx, ubx)
             iterations += int(stats.get("iter_count", 0))
             found = np.array(sol["x"]).ravel()
             if not self._within(found, lbx, ubx) and self.solver != "ipopt":
                 # a failed QP can leave the SQP at a point outside the bounds: not an answer;
                 # the round is solved again by IPOPT from its start
                 failed = str(stats.get("return_status", ""))
-                solver, ubg, lbg = self._solver(screened, "ipopt")
-                sol = solver(x0=np.clip(x, lbx, ubx), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-                stats = {**solver.stats()}
+                sol, stats, ubg = self._round(screened, x, lbx, ubx, "ipopt")
                 stats["return_status"] = f"{stats.get('return_status', '')} (IPOPT, after " \
                                          f"the SQP's {failed})"
                 iterations += int(stats.get("iter_count", 0))

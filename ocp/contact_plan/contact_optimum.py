@@ -73,7 +73,7 @@ class ContactOptimum:
         return float(max(cycles) / min(cycles) - 1.0)
 
     def report(self) -> dict:
-        return {"method": "direct single shooting through the compiled stepper, SQP (DAQP) with "
+        return {"method": "direct single shooting through the compiled stepper, SQP (qpOASES) with "
                           "exact first derivatives, load rows as path constraints, the energy "
                           "bound at the chamfer's end as a constraint; every start verified",
                 "crossing_s": float(self.strategy.crossing_s),

@@ -168,6 +168,13 @@ def _first_step(task: InsertionTask, s: Strategy, found: ContactSearch) -> Strat
     return slowed(task, s, _step_factor(found))
 
 
+def _hand_out_last(taken: list[dict]) -> None:
+    """Mark the last step taken as the one handed out (and no other)."""
+    for step in taken:
+        step.pop("handed_out", None)
+    taken[-1]["handed_out"] = True
+
+
 def _other_answers(plan: Recommendation) -> list[Run]:
     """The optimiser's verified answers other than the plan's, one per distinct cycle (1e-6
     relative), fastest first."""
@@ -239,9 +246,7 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
         if other_found.safe:
             if best is None or s.cycle_s < best[0].cycle_s:
                 best = (s, verdict, other_found, "another verified answer")
-                for step in taken:
-                    step.pop("handed_out", None)
-                taken[-1]["handed_out"] = True
+                _hand_out_last(taken)
         elif _first_step(task, other, other_found).cycle_s < \
                 _first_step(task, base, base_found).cycle_s:
             base, base_found = other, other_found
@@ -268,9 +273,7 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
                           "verdict": verdict.status, "worst_ratio": last.worst_ratio,
                           "exceed": last.exceed})
             if verdict.safe and last.safe:
-                for step in taken:
-                    step.pop("handed_out", None)
-                taken[-1]["handed_out"] = True
+                _hand_out_last(taken)
                 best = (s, verdict, last, family)
                 break
     if best is None:
