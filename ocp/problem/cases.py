@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass
 
@@ -33,15 +34,18 @@ class Case(MisalignedPeg):
         lower edge h_i − c tan α (Eq. 4 with the clearance, MODEL.md §11), m."""
         return self.chamfer_end if self.rigid_clearance else self.chamfer_depth
 
-    @property
+    @functools.cached_property   # asked at every evaluation of g (the baseline's bisections)
     def structure(self) -> Structure:
         dx, dy, dth = self.misalignment
         return Structure(face_x=dx > 0.0, face_y=dy > 0.0, rotation=dth > 0.0)
 
-    @property
+    @functools.cached_property
     def parameters(self) -> np.ndarray:
-        """The parameter vector of ocp.problem.compatibility (tan α, b, dx, dy, dθ, sx, sy, sθ)."""
-        return np.r_[self.tan_alpha, self.peg_width, self.misalignment, self.signs]
+        """The parameter vector of ocp.problem.compatibility (tan α, b, dx, dy, dθ, sx, sy, sθ),
+        read-only (one array per case, shared by every call)."""
+        p = np.r_[self.tan_alpha, self.peg_width, self.misalignment, self.signs]
+        p.flags.writeable = False
+        return p
 
     @property
     def load_step(self) -> np.ndarray:

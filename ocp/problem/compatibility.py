@@ -89,7 +89,7 @@ def allowable_at(structure: Structure, delta: np.ndarray, p: np.ndarray) -> np.n
     """g (Eq. 4 generalised) at deflections Δ of shape (n, 3), compiled: (n,). The baseline
     evaluates it on whole responses and at its bisections' single points."""
     n = len(delta)
-    batch = 8 if n <= 8 else 128 if n <= 1024 else 1024   # the padding is evaluated too
+    batch = 8 if n <= 8 else 32 if n <= 32 else 128 if n <= 1024 else 1024   # the padding is evaluated too
     return allowable_columns(structure, batch)(delta, p)[0].ravel()
 
 

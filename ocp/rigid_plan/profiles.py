@@ -256,8 +256,15 @@ def export_grid(ends: list[float], dt: float, refine: int = 10) -> tuple[np.ndar
     (each sample interval split in `refine`)."""
     t_end = max(ends) + dt
     t = np.unique(np.r_[np.arange(0.0, t_end + dt / 2, dt), ends])
-    fine = np.unique(np.concatenate([np.linspace(a, b, refine + 1) for a, b in zip(t[:-1], t[1:])]))
-    return t, fine
+    return t, split_intervals(t, refine)
+
+
+def split_intervals(t: np.ndarray, refine: int) -> np.ndarray:
+    """Each interval of the increasing grid t split into `refine` equal parts, both ends kept:
+    the points np.linspace(a, b, refine + 1) gives on each, to the bit (a + k (b − a)/refine)."""
+    a = t[:-1, None]
+    step = (t[1:] - t[:-1])[:, None] / refine
+    return np.r_[(np.arange(refine)[None, :] * step + a).ravel(), t[-1]]
 
 
 def make_admissible(t: np.ndarray, z: np.ndarray, fine: np.ndarray, g_fine: np.ndarray,
@@ -286,24 +293,23 @@ def make_admissible(t: np.ndarray, z: np.ndarray, fine: np.ndarray, g_fine: np.n
         if bad.size == 0:
             return z
         # per sample, the largest lowering any cut asks of it (not their sum)
+        m, frac, e = left[bad], s[bad], excess[bad]
+        free_m, free_n = ~pinned[m], ~pinned[m + 1]
+        at_m = (frac < 1e-9) & free_m                        # the cut at sample m itself
+        at_n = ~at_m & (frac > 1 - 1e-9) & free_n            # at sample m + 1 itself
+        both = ~at_m & ~at_n & free_m & free_n               # inside: both ends by e
+        only_m = ~at_m & ~at_n & ~both & free_m              # one end free: it goes further
+        only_n = ~at_m & ~at_n & ~both & ~free_m & free_n
+        stuck = ~(at_m | at_n | both | only_m | only_n)
+        if stuck.any():
+            k = np.flatnonzero(stuck)[0]
+            raise RuntimeError(f"the chord {t[m[k]]:.6g}–{t[m[k] + 1]:.6g} s between two "
+                               f"pinned samples violates the crossing rule by {e[k]:.3g} m")
         lower = np.zeros(len(z))
-        for k in bad:
-            m, frac, e = left[k], s[k], excess[k]
-            if frac < 1e-9 and not pinned[m]:
-                need = ((m, e),)
-            elif frac > 1 - 1e-9 and not pinned[m + 1]:
-                need = ((m + 1, e),)
-            elif not pinned[m] and not pinned[m + 1]:
-                need = ((m, e), (m + 1, e))
-            elif not pinned[m]:
-                need = ((m, e / (1.0 - frac)),)
-            elif not pinned[m + 1]:
-                need = ((m + 1, e / frac),)
-            else:
-                raise RuntimeError(f"the chord {t[m]:.6g}–{t[m + 1]:.6g} s between two pinned "
-                                   f"samples violates the crossing rule by {e:.3g} m")
-            for j, amount in need:
-                lower[j] = max(lower[j], amount)
+        np.maximum.at(lower, m[at_m | both], e[at_m | both])
+        np.maximum.at(lower, m[at_n | both] + 1, e[at_n | both])
+        np.maximum.at(lower, m[only_m], e[only_m] / (1.0 - frac[only_m]))
+        np.maximum.at(lower, m[only_n] + 1, e[only_n] / frac[only_n])
         z -= lower
         z = np.maximum(np.minimum.accumulate(z[::-1])[::-1], 0.0)
     raise RuntimeError("could not make the sampled profile admissible")

@@ -2,23 +2,24 @@
 
 The profile is read back as it is exported (samples, linear interpolation in between, as a
 robot controller would follow it); every case is re-simulated under its loads with scipy's
-DOP853 (an explicit 8th-order Runge–Kutta, independent of the CVODES/BDF integrator that
-planned it) on a grid `refine` times finer than the samples; the crossing rule and the load
+DOP853 (an explicit 8th-order Runge–Kutta, independent of the CVODES integrator that planned
+it) on a grid `refine` times finer than the samples; the crossing rule and the load
 bounds are checked there.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
-from models.compiled import Direct
 from models.scara import ScaraModel, robot_numbers, robot_ode
 from models.simulation import LoadHistory, state_scale
 from ocp.problem.cases import Case
 from ocp.rigid_plan.baseline import SampledProfile
-from ocp.rigid_plan.profiles import crossing_check
+from ocp.rigid_plan.profiles import crossing_check, split_intervals
 
 RTOL = 1e-10
 ATOL = 1e-12  # on states scaled to order one
@@ -41,12 +42,6 @@ class Verification:
         return float(self.load_violation.max())
 
 
-def fine_grid(t: np.ndarray, refine: int) -> np.ndarray:
-    """Each sample interval of t split into `refine` equal parts."""
-    parts = [np.linspace(a, b, refine + 1)[:-1] for a, b in zip(t[:-1], t[1:])]
-    return np.r_[np.concatenate(parts), t[-1]]
-
-
 def simulate_dop853(model: ScaraModel, loads: list[LoadHistory], t: np.ndarray) -> np.ndarray:
     """States (n_cases, len(t), 6) of the nonlinear robot at rest at θ0 under each case's
     piecewise-constant loads. All cases are one stacked system (one CasADi call per right-
@@ -63,8 +58,7 @@ def simulate_dop853(model: ScaraModel, loads: list[LoadHistory], t: np.ndarray) 
         return states[[distinct.index(k) for k in keys]]
     n = len(loads)
     S = np.tile(state_scale(model), n)
-    # the compiled ode of every case at once, on numpy memory (a tenth of a DM call)
-    ode = Direct(robot_ode().map(f"robot_ode_{n}", "serial", n, [2], []))
+    ode = stacked_ode(n)
     r = robot_numbers(model)
     x = np.empty((len(t), 6 * n))
     x[0] = 0.0
@@ -74,17 +68,43 @@ def simulate_dop853(model: ScaraModel, loads: list[LoadHistory], t: np.ndarray) 
     for a, b in zip(breaks[:-1], breaks[1:]):
         w = np.column_stack([ld.at(a) for ld in loads])          # (3, n)
         inside = (t > a) & (t <= b)
-
-        def rhs(_s: float, xs: np.ndarray, w: np.ndarray = w) -> np.ndarray:
-            return ode((xs * S).reshape(n, 6).T, w, r)[0].T.ravel() / S
-
-        sol = solve_ivp(rhs, (a, b), state / S, method="DOP853", rtol=RTOL, atol=ATOL,
+        sol = solve_ivp(StackedRhs(ode, S, w, r), (a, b), state / S, method="DOP853", rtol=RTOL, atol=ATOL,
                         dense_output=True)
         if not sol.success:
             raise RuntimeError(f"DOP853 failed on [{a:.6g}, {b:.6g}] s: {sol.message}")
         x[inside] = sol.sol(t[inside]).T * S   # DOP853's own 7th-order dense output
         state = sol.y[:, -1] * S
     return x.reshape(len(t), n, 6).transpose(1, 0, 2)
+
+
+@functools.cache
+def stacked_ode(n: int) -> ca.Function:
+    """The compiled ode of n cases at once, (x (6, n), w (3, n), robot numbers) -> ẋ (6, n)."""
+    return robot_ode().map(f"robot_ode_{n}", "serial", n, [2], [])
+
+
+class StackedRhs:
+    """The scaled right-hand side of the stacked cases under loads held fixed, for
+    solve_ivp: the loads and the robot's numbers are set in the call buffer once, each call
+    only fills the state (DOP853 asks some 2000 times a verification; a general call's
+    copies were half of it). The scaled state, case after case, is the (6, n) input in
+    Fortran order, and the output likewise."""
+
+    def __init__(self, ode: ca.Function, S: np.ndarray, w: np.ndarray, r: np.ndarray):
+        self.buffer, self.run = ode.buffer()
+        self.S = S
+        # the buffer holds pointers: these arrays live as long as it does
+        self.w = np.asarray(w, float).ravel(order="F").copy()
+        self.r = np.asarray(r, float).ravel().copy()
+        self.x, self.dx = np.empty(len(S)), np.empty(len(S))
+        for k, a in enumerate((self.x, self.w, self.r)):
+            self.buffer.set_arg(k, memoryview(a))
+        self.buffer.set_res(0, memoryview(self.dx))
+
+    def __call__(self, _s: float, xs: np.ndarray) -> np.ndarray:
+        np.multiply(xs, self.S, out=self.x)
+        self.run()
+        return self.dx / self.S
 
 
 def load_violation(case: Case, loads: LoadHistory) -> float:
@@ -99,7 +119,7 @@ def verify(model: ScaraModel, cases: list[Case], profile: SampledProfile, refine
 
     `cache` keeps simulations between calls: profiles planned with the same loads (the
     min-curve and constant speed) on the same grid are simulated once."""
-    fine = fine_grid(profile.t, refine)
+    fine = split_intervals(profile.t, refine)
     z = profile.on(fine)
     g = np.empty((len(cases), len(fine)))
     cache = {} if cache is None else cache
