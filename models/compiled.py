@@ -112,12 +112,20 @@ class Columns:
 
         Columns(f, shared=[2, 3])(X, U, p, r) -> [Y₀, …]   (X: (n, rows) one point a row;
                                                        p, r: vectors; Y_k: (n, rows_k))
+
+    With `compile_as`, `function` is the symbolic Function and the map itself is compiled
+    under that name (`compiled`): its loop then calls the point's code directly, a third of
+    the time of mapping an already compiled Function, which CasADi calls point by point
+    through its general interface (measured: 153 against 493 ns a point for g, same bits).
     """
 
-    def __init__(self, function: ca.Function, shared: list[int], batch: int = 4096):
+    def __init__(self, function: ca.Function, shared: list[int], batch: int = 4096,
+                 compile_as: str | None = None):
         self.batch, self.shared = batch, list(shared)
         self.mapped = function.map(f"{function.name()}_columns", "serial", batch, self.shared,
                                    [])
+        if compile_as is not None:
+            self.mapped = compiled([self.mapped], f"{compile_as}_x{batch}")[0]
         self._threads = threading.local()
         self.sizes = [function.size1_out(k) for k in range(function.n_out())]
         self.inputs = function.n_in()

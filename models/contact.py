@@ -214,16 +214,15 @@ def wall_energy(peg: MisalignedPeg, law: ContactLaw, gripper: float = 0.0) -> ca
 @dataclass(frozen=True)
 class ContactFunctions:
     """CasADi Functions of the robot in the hole (`exact_functions`): u = [z, ż] the
-    commanded insertion, p a case's law parameters, r the robot's numbers."""
+    commanded insertion, p a case's law parameters, r the robot's numbers; `forces_at` and
+    `energy_at` evaluate forces and energy at every sample of a simulation at once, on numpy
+    memory."""
 
     ode: ca.Function
     forces: ca.Function
     energy: ca.Function
-
-    def __post_init__(self) -> None:
-        # at every sample of a simulation at once, on numpy memory
-        object.__setattr__(self, "forces_at", Columns(self.forces, shared=[2, 3]))
-        object.__setattr__(self, "energy_at", Columns(self.energy, shared=[1, 2]))
+    forces_at: Columns
+    energy_at: Columns
 
 
 @functools.cache
@@ -258,7 +257,9 @@ def exact_functions(linear: bool = False) -> ContactFunctions:
                          [arm + LAW["wall_energy"](J0 @ q, p)], ["x", "p", "r"], ["E"])
     loaded = compiled([ode, forces, energy], f"contact_exact_{tag}",
                       derived=lambda: [ode.jacobian()])
-    return ContactFunctions(*loaded[:3])
+    return ContactFunctions(*loaded[:3],
+                            forces_at=Columns(forces, shared=[2, 3], compile_as=forces.name()),
+                            energy_at=Columns(energy, shared=[1, 2], compile_as=energy.name()))
 
 
 @dataclass

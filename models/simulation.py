@@ -14,6 +14,7 @@ below what the crossing times resolve.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -172,6 +173,20 @@ class Response:
             pick = runs == k
             out[pick] = self._dense_piece(int(self._run_starts()[k]))(t[pick])
         return out
+
+    def interval_states(self, j: int) -> Callable[[np.ndarray], np.ndarray]:
+        """`states_at` for times inside the sample interval [t_j, t_j+1] only, without
+        locating each time again (a bisection's bracket asks some 150 times in one interval):
+        the interval's cubic, evaluated term by term as scipy's PPoly does, to the bit."""
+        spline = self._dense_piece(j)
+        i = j - int(self._run_starts()[np.searchsorted(self._run_starts(), j, side="right") - 1])
+        c, start = spline.c[:, i, :], spline.x[i]
+
+        def at(t: np.ndarray) -> np.ndarray:
+            s = (np.asarray(t, float) - start)[:, None]
+            return ((c[3] + c[2] * s) + c[1] * (s * s)) + c[0] * (s * s * s)
+
+        return at
 
     def _dense_piece(self, j: int) -> CubicHermiteSpline:
         """The interpolant of the constant-load run holding interval j, built on first use

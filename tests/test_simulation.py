@@ -132,6 +132,18 @@ def test_state_between_samples_matches_dop853(model, responses):
         assert (np.abs(r.state_at(s) - ref) / scale).max() < 1e-6
 
 
+def test_one_interval_states_equal_the_spline_to_the_bit(model):
+    """`interval_states` (the bisections' shortcut: one interval's cubic, summed term by term)
+    gives scipy's CubicHermiteSpline to the bit, also in the second run of a piecewise load."""
+    loads = LoadHistory(t=np.array([0.0, 3.3333e-3, 8e-3]),
+                        w=np.array([[25.0, 0.0, 0.0], [0.0, 25.0, 0.5]]))
+    r = simulator_for(model).simulate(np.zeros(6), loads, np.linspace(0.0, 8e-3, 81))
+    rng = np.random.default_rng(3)
+    for j in (0, 17, 33, 34, 60, len(r.t) - 2):
+        s = r.t[j] + rng.uniform(0.0, 1.0, 40) * (r.t[j + 1] - r.t[j])
+        assert np.array_equal(r.interval_states(j)(s), r.states_at(s))
+
+
 def test_state_between_samples_within_hermite_error_bound(model):
     """The dense output against CVODES restarted from the sample below: within the cubic
     Hermite interpolant's error (ω h)⁴/384 of the fastest mode (relative to each state's

@@ -15,7 +15,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from models.compiled import Columns, compiled
+from models.compiled import Columns
 from models.peg_hole import chamfer_depth, lift_up
 
 # Case parameters, in this order, for every Function below.
@@ -77,12 +77,12 @@ def allowable_function(structure: Structure) -> ca.Function:
 
 @cache
 def allowable_columns(structure: Structure, batch: int) -> Columns:
-    """`allowable_function` compiled (`models.compiled`, keyed by its code) and evaluated at
-    many deflections at once on numpy memory, `batch` a call: (Δ (n, 3), p) -> [g (n, 1)]."""
+    """`allowable_function` evaluated at many deflections at once on numpy memory, `batch` a
+    call, its map compiled (`models.compiled`, keyed by its code): (Δ (n, 3), p) -> [g (n, 1)]."""
     f = allowable_function(structure)
     tag = "".join("1" if flag else "0" for flag in
                   (structure.face_x, structure.face_y, structure.rotation))
-    return Columns(compiled([f], f"allowable_insertion_{tag}")[0], shared=[1], batch=batch)
+    return Columns(f, shared=[1], batch=batch, compile_as=f"allowable_insertion_{tag}")
 
 
 def allowable_at(structure: Structure, delta: np.ndarray, p: np.ndarray) -> np.ndarray:

@@ -13,6 +13,7 @@ by bisection on the integrator's states between samples, not on the sampling gri
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -66,6 +67,18 @@ class CaseResponse:
         delta = (self.model.J0 @ x[:, :3].T).T
         return self.case.allowable_insertion(self.model.peg_deflection(delta, self._load(t)))
 
+    def g_inside(self, j: int) -> Callable[[np.ndarray], np.ndarray]:
+        """`g_on` for times inside the sample interval [t_j, t_j+1] only (a bisection's
+        bracket): the interval's cubic and its load, found once."""
+        states, w = self.response.interval_states(j), self.response.w[min(j, len(self.response.w) - 1)]
+        J0, case, model = self.model.J0, self.case, self.model
+
+        def g(t: np.ndarray) -> np.ndarray:
+            delta = (J0 @ states(t)[:, :3].T).T
+            return case.allowable_insertion(model.peg_deflection(delta, w))
+
+        return g
+
     def first_reach(self, level: float, t_from: float = 0.0) -> float | None:
         """The first t ≥ t_from with g(t) ≥ level (g there is ≥ level, not just close)."""
         if self.g_at(t_from) >= level:
@@ -74,7 +87,8 @@ class CaseResponse:
         if later.size == 0:
             return None
         j = later[0]
-        return bisect_switch(lambda s: self.g_on(s) >= level, max(self.t[j - 1], t_from), self.t[j])
+        g = self.g_inside(j - 1)
+        return bisect_switch(lambda s: g(s) >= level, max(self.t[j - 1], t_from), self.t[j])
 
     def last_below(self, level: float, t_until: float) -> float:
         """sup{s < t_until : g(s) < level}: how long this case holds z below `level`
@@ -91,7 +105,8 @@ class CaseResponse:
         if below.size == 0:   # g ≥ level from t = 0 on (a compliant gripper's instant give)
             return float(self.t[0])
         j = below[-1]
-        return bisect_switch(lambda s: self.g_on(s) >= level, self.t[j], min(self.t[j + 1], t_until))
+        g = self.g_inside(j)
+        return bisect_switch(lambda s: g(s) >= level, self.t[j], min(self.t[j + 1], t_until))
 
     def overshoot(self, t_until: float) -> dict[str, float]:
         """Largest travel past alignment, s_j Δ_j − d_j ≥ 0, per misaligned direction, t ≤ τ_i."""
