@@ -167,6 +167,13 @@ def point_inputs(point: dict, task_path: Path | None, robot_path: Path | None):
     return task, robot
 
 
+@functools.lru_cache(maxsize=8)
+def model_of(robot: RobotParameters) -> ScaraModel:
+    """The robot's model, built once per process while its parameters recur (a sweep over the
+    task keeps one robot: 11 ms a point, and the model keeps its simulators)."""
+    return ScaraModel(robot)
+
+
 def check_names(names: list[str], task_path: Path | None, robot_path: Path | None) -> None:
     """Every parameter names a task field, a robot field or a hole coordinate (InputError
     otherwise); the values are judged point by point."""
@@ -246,7 +253,7 @@ class PointSolver:
         False the full NLP is not solved where the relaxation does not certify the baseline
         (`result` is then None; `lower` bounds the point's minimum time from below)."""
         task, robot = point_inputs(point, self.task_path, self.robot_path)
-        model = ScaraModel(robot)
+        model = model_of(robot)
         cases = build_cases(task)
         b = plan_baseline(model, cases)
         relaxed, built, warm = self.relaxation(model, cases, b)
