@@ -375,7 +375,8 @@ def simulate_contact(model: ScaraModel, cases: list[MisalignedPeg], law: Contact
 
     f, r = exact_functions(linear), robot_numbers(model)
 
-    def one(c: MisalignedPeg) -> ContactResponse:
+    def states(c: MisalignedPeg) -> np.ndarray:
+        """The case's robot states on the grid, by CVODES."""
         p = law_parameters(c, law, model.robot.gripper_compliance)
         dae = {"t": tau, "x": X, "ode": f.ode(S * X, u, ca.DM(p), ca.DM(r)) / S}
         options = {"reltol": reltol, "abstol": 1e-13 * reltol / 1e-11, "max_num_steps": 10**7}
@@ -385,9 +386,13 @@ def simulate_contact(model: ScaraModel, cases: list[MisalignedPeg], law: Contact
         except RuntimeError as exc:
             raise SimulationError(f"the contact simulation of case {c.name} failed "
                                   f"({integrator_reason(exc)})") from None
-        x = np.vstack([np.zeros(6), result["xf"].full().T * np.asarray(S).ravel()])
-        zs = np.interp(grid, knots, values)
-        zdots = _slopes(knots, values, grid)
+        return np.vstack([np.zeros(6), result["xf"].full().T * np.asarray(S).ravel()])
+
+    zs = np.interp(grid, knots, values)
+    zdots = _slopes(knots, values, grid)
+
+    def response(c: MisalignedPeg, x: np.ndarray) -> ContactResponse:
+        p = law_parameters(c, law, model.robot.gripper_compliance)
         F = f.forces_at(x, np.column_stack([zs, zdots]), p, r)[0]
         E = f.energy_at(x, p, r)[0].ravel()
         return ContactResponse(
@@ -399,12 +404,13 @@ def simulate_contact(model: ScaraModel, cases: list[MisalignedPeg], law: Contact
 
     workers = max(1, min(workers, len(cases)))
     if workers == 1:
-        return [one(c) for c in cases]
-    # the cases are independent: each in a forked process (they inherit `one`)
-    _FORKED["one"] = one
+        return [response(c, states(c)) for c in cases]
+    # the cases are independent: each integrated in a forked process (they inherit
+    # `states`), which sends back the states only (a fifth of the outputs computed from them)
+    _FORKED["states"] = states
     context = multiprocessing.get_context("fork")
     with ProcessPoolExecutor(workers, mp_context=context) as pool:
-        return list(pool.map(_simulate_one, cases))
+        return [response(c, x) for c, x in zip(cases, pool.map(_states_of, cases))]
 
 
 _FORKED: dict = {}
@@ -421,8 +427,8 @@ def integrator_reason(exc: RuntimeError) -> str:
     return lines[-1] if lines else type(exc).__name__
 
 
-def _simulate_one(case: MisalignedPeg) -> ContactResponse:
-    return _FORKED["one"](case)
+def _states_of(case: MisalignedPeg) -> np.ndarray:
+    return _FORKED["states"](case)
 
 
 def _slopes(knots: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:

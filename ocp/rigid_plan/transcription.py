@@ -42,6 +42,10 @@ IPOPT_OPTIONS = {
     # AMD ordering: on these block-banded KKT systems it beat MUMPS's automatic choice
     # (1.8 s against 2.9 s for the linearised default task, N = 100; METIS 5.1 s)
     "ipopt.mumps_pivot_order": 0,
+    # MUMPS's workspace 100 % above its estimate instead of 1000 %: the same arithmetic (it
+    # grows the workspace and factorises again if ever short), less memory touched per
+    # factorisation (the relaxation of a sweep point 7 % faster, every number the same)
+    "ipopt.mumps_mem_percent": 100,
     "ipopt.tol": 1e-8,         # on T/T_ref: far below the 1e-5 that certifies the baseline
     "ipopt.constr_viol_tol": 1e-10,
     "ipopt.max_iter": 200,
