@@ -39,12 +39,12 @@ SUBPROBLEM_COLUMNS = 3 + 1 + 8 + len(PARAMETERS) + 9   # Δ, t, w, the law's p, 
 
 
 @functools.cache
-def bound_functions() -> tuple[ca.Function, ca.Function, ca.Function]:
+def bound_sources() -> tuple[ca.Function, ca.Function, ca.Function]:
     """newton([Δ, t, w, p, C⁻¹]) -> [φ, ∇φ, vec ∇²φ, U, wᵀo] of φ = U(Δ) − t wᵀo(Δ), the
     same without the derivatives (value: [φ, U, wᵀo], for line searches and brackets), and
     overhang(Δ, p, C⁻¹) -> [o, vec ∂o/∂Δ], for any case (the law's parameter vector p,
-    `models.contact.PARAMETERS`) and any hand compliance C: built once, compiled once
-    (`models.compiled`)."""
+    `models.contact.PARAMETERS`) and any hand compliance C: built once, symbolic
+    (`bound_functions` compiles them, `mapped` their maps)."""
     delta, t, w = ca.SX.sym("delta", 3), ca.SX.sym("t"), ca.SX.sym("w", 8)
     p, c9 = ca.SX.sym("p", len(PARAMETERS)), ca.SX.sym("cinv", 9)
     cinv = ca.reshape(c9, 3, 3)      # column-major, as numpy's order="F"
@@ -65,22 +65,31 @@ def bound_functions() -> tuple[ca.Function, ca.Function, ca.Function]:
     value = ca.Function("wall_bound_value", [row], [ca.vertcat(phi, U, ca.dot(w, overhang))])
     geometry = ca.Function("wall_bound_overhang", [delta, p, c9],
                            [ca.vertcat(overhang, ca.vec(ca.jacobian(overhang, delta)))])
-    return tuple(compiled([newton, value, geometry], "wall_bound"))
+    return newton, value, geometry
+
+
+@functools.cache
+def bound_functions() -> tuple[ca.Function, ca.Function, ca.Function]:
+    """`bound_sources` compiled (`models.compiled`)."""
+    return tuple(compiled(list(bound_sources()), "wall_bound"))
+
+
+LARGEST_BATCH = 4096
 
 
 @functools.cache
 def mapped(which: int, n: int) -> Columns:
-    """`bound_functions()[which]` over n rows at once (one per size, built once)."""
-    return Columns(bound_functions()[which], shared=[], batch=n)
+    """`bound_sources()[which]` over n rows at once, the map compiled (one library per size,
+    compiled once per machine)."""
+    f = bound_sources()[which]
+    return Columns(f, shared=[], batch=n, compile_as=f.name())
 
 
-def _padded(n: int) -> int:
-    """Batches are evaluated at a few sizes (four per octave), each mapped Function built
-    once."""
-    if n <= 8:
-        return max(n, 1)
-    step = 1 << (int(np.log2(n - 1)) - 2)
-    return -(-n // step) * step
+def _batch(n: int) -> int:
+    """Batches are evaluated at the powers of two from 8 to LARGEST_BATCH (more rows: in
+    several batches); a padded row costs a third of what a row of the map of the compiled
+    Function did, so doubling at most still pays."""
+    return min(max(8, 1 << (n - 1).bit_length()), LARGEST_BATCH)
 
 
 def _rows(which: int, delta: np.ndarray, t: np.ndarray, w: np.ndarray, q: np.ndarray
@@ -88,11 +97,9 @@ def _rows(which: int, delta: np.ndarray, t: np.ndarray, w: np.ndarray, q: np.nda
     """The family's Function `which` of every row (q: the row's p and C⁻¹, flattened),
     one output column per row."""
     n = len(t)
-    size = _padded(n)
-    rows = np.empty((size, SUBPROBLEM_COLUMNS))
-    rows[:n, :3], rows[:n, 3], rows[:n, 4:12], rows[:n, 12:] = delta, t, w, q
-    rows[n:] = rows[0]
-    return mapped(which, size)(rows)[0][:n].T
+    rows = np.empty((n, SUBPROBLEM_COLUMNS))
+    rows[:, :3], rows[:, 3], rows[:, 4:12], rows[:, 12:] = delta, t, w, q
+    return mapped(which, _batch(n))(rows)[0].T
 
 
 def _newton(delta: np.ndarray, t: np.ndarray, w: np.ndarray, q: np.ndarray
