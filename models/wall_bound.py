@@ -70,8 +70,15 @@ def bound_sources() -> tuple[ca.Function, ca.Function, ca.Function]:
 
 @functools.cache
 def bound_functions() -> tuple[ca.Function, ca.Function, ca.Function]:
-    """`bound_sources` compiled (`models.compiled`)."""
-    return tuple(compiled(list(bound_sources()), "wall_bound"))
+    """`bound_sources` compiled (`models.compiled`), and their maps at every batch size
+    loaded: called before forking, so that worker processes inherit them instead of each
+    loading them again (8–12 ms a size)."""
+    loaded = tuple(compiled(list(bound_sources()), "wall_bound"))
+    size = 8
+    while size <= LARGEST_BATCH:
+        mapped(0, size), mapped(1, size)
+        size *= 2
+    return loaded
 
 
 LARGEST_BATCH = 4096

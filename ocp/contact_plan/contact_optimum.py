@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from models.errors import InfeasibleError
+from models.wall_bound import bound_functions
 from ocp.contact_plan.contact_ocp import ContactOCP
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.safety import Verdict
@@ -142,6 +143,7 @@ def in_parallel(function: Callable, items: list, workers: int) -> list:
     workers = max(1, min(workers, len(items)))
     if workers == 1:
         return [function(item) for item in items]
+    bound_functions()     # the verdicts' energy bound, loaded once for every worker
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
         return list(pool.map(function, items))
 
