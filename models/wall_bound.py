@@ -36,6 +36,7 @@ from models.peg_hole import MisalignedPeg, corner_excursion
 
 BOUND_VERSION = 2.0   # raise when the bound's computation changes (invalidates the disk cache)
 SUBPROBLEM_COLUMNS = 3 + 1 + 8 + len(PARAMETERS) + 9   # Δ, t, w, the law's p, C⁻¹
+LARGEST_BATCH = 4096   # rows a call of the mapped bound functions (more: several calls)
 
 
 @functools.cache
@@ -79,9 +80,6 @@ def bound_functions() -> tuple[ca.Function, ca.Function, ca.Function]:
         mapped(0, size), mapped(1, size)
         size *= 2
     return loaded
-
-
-LARGEST_BATCH = 4096
 
 
 @functools.cache

@@ -58,17 +58,16 @@ def simulate_dop853(model: ScaraModel, loads: list[LoadHistory], t: np.ndarray) 
         return states[[distinct.index(k) for k in keys]]
     n = len(loads)
     S = np.tile(state_scale(model), n)
-    ode = stacked_ode(n)
-    r = robot_numbers(model)
+    rhs = StackedRhs(stacked_ode(n), S, robot_numbers(model))
     x = np.empty((len(t), 6 * n))
     x[0] = 0.0
     changes = np.concatenate([ld.t for ld in loads])
     breaks = np.unique(np.r_[t[0], changes[(changes > t[0]) & (changes < t[-1])], t[-1]])
     state = np.zeros(6 * n)
     for a, b in zip(breaks[:-1], breaks[1:]):
-        w = np.column_stack([ld.at(a) for ld in loads])          # (3, n)
+        rhs.hold(np.column_stack([ld.at(a) for ld in loads]))          # (3, n)
         inside = (t > a) & (t <= b)
-        sol = solve_ivp(StackedRhs(ode, S, w, r), (a, b), state / S, method="DOP853", rtol=RTOL, atol=ATOL,
+        sol = solve_ivp(rhs, (a, b), state / S, method="DOP853", rtol=RTOL, atol=ATOL,
                         dense_output=True)
         if not sol.success:
             raise RuntimeError(f"DOP853 failed on [{a:.6g}, {b:.6g}] s: {sol.message}")
@@ -84,22 +83,26 @@ def stacked_ode(n: int) -> ca.Function:
 
 
 class StackedRhs:
-    """The scaled right-hand side of the stacked cases under loads held fixed, for
-    solve_ivp: the loads and the robot's numbers are set in the call buffer once, each call
+    """The scaled right-hand side of the stacked cases, for solve_ivp, on one call buffer:
+    the robot's numbers are set once, the loads once per load piece (`hold`), and each call
     only fills the state (DOP853 asks some 2000 times a verification; a general call's
     copies were half of it). The scaled state, case after case, is the (6, n) input in
     Fortran order, and the output likewise."""
 
-    def __init__(self, ode: ca.Function, S: np.ndarray, w: np.ndarray, r: np.ndarray):
+    def __init__(self, ode: ca.Function, S: np.ndarray, r: np.ndarray):
         self.buffer, self.run = ode.buffer()
         self.S = S
-        # the buffer holds pointers: these arrays live as long as it does
-        self.w = np.asarray(w, float).ravel(order="F").copy()
+        # the buffer holds pointers: these arrays live as long as it does, filled in place
+        self.w = np.zeros(ode.nnz_in(1))
         self.r = np.asarray(r, float).ravel().copy()
         self.x, self.dx = np.empty(len(S)), np.empty(len(S))
         for k, a in enumerate((self.x, self.w, self.r)):
             self.buffer.set_arg(k, memoryview(a))
         self.buffer.set_res(0, memoryview(self.dx))
+
+    def hold(self, w: np.ndarray) -> None:
+        """The loads (3, n) acting from now on."""
+        self.w[:] = np.asarray(w, float).ravel(order="F")
 
     def __call__(self, _s: float, xs: np.ndarray) -> np.ndarray:
         np.multiply(xs, self.S, out=self.x)
