@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from models.compiled import Columns, compiled
+from models.compiled import Columns, Direct, compiled
 from models.errors import InputError, SimulationError
 from models.lagrangian import SYMBOLIC
 from models.peg_hole import MisalignedPeg, corner_excursion
@@ -381,12 +381,19 @@ def simulate_contact(model: ScaraModel, cases: list[MisalignedPeg], law: Contact
         dae = {"t": tau, "x": X, "ode": f.ode(S * X, u, ca.DM(p), ca.DM(r)) / S}
         options = {"reltol": reltol, "abstol": 1e-13 * reltol / 1e-11, "max_num_steps": 10**7}
         sim = ca.integrator(f"contact_{c.name}", "cvodes", dae, grid[0], list(grid[1:]), options)
+        x0 = ca.MX.sym("x0", 6)
+        # called on numpy memory: the states of every report time (six per 2 µs) would
+        # otherwise pass through a DM, a tenth of the case's simulation
+        run = Direct(ca.Function(f"contact_{c.name}_states", [x0], [sim(x0=x0)["xf"]]))
         try:
-            result = sim(x0=np.zeros(6))
+            xf = run(np.zeros(6))[0]
         except RuntimeError as exc:
             raise SimulationError(f"the contact simulation of case {c.name} failed "
                                   f"({integrator_reason(exc)})") from None
-        return np.vstack([np.zeros(6), result["xf"].full().T * np.asarray(S).ravel()])
+        x = np.empty((len(grid), 6))
+        x[0] = 0.0
+        np.multiply(xf.T, np.asarray(S).ravel(), out=x[1:])
+        return x
 
     zs = np.interp(grid, knots, values)
     zdots = _slopes(knots, values, grid)

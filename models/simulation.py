@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from models.compiled import Columns
+from models.compiled import Columns, Direct
 from models.scara import ScaraModel, robot_numbers, robot_ode
 
 if TYPE_CHECKING:
@@ -73,7 +73,7 @@ class Simulator:
                                    {"x": xs, "p": ca.vertcat(w, dt), "ode": dt * rhs},
                                    0.0, 1.0, self._opts)
         self._flow_dae = {"x": xs, "p": ca.vertcat(w, dt), "ode": dt * rhs}
-        self._grids: dict[int, ca.Function] = {}
+        self._grids: dict[int, Direct] = {}
         self._maps: dict[int, ca.Function] = {}
 
     def rates(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -92,18 +92,21 @@ class Simulator:
         out = self._flow(x0=np.asarray(x0) / self.x_scale, p=np.r_[w, dt])["xf"]
         return np.array(out).ravel() * self.x_scale
 
-    def _uniform(self, n: int) -> ca.Function:
-        """n equally spaced outputs of one constant-load interval (time scaled to [0, 1])."""
+    def _uniform(self, n: int) -> Direct:
+        """n equally spaced outputs of one constant-load interval (time scaled to [0, 1]):
+        (x0, [w, dt]) -> the scaled states (n_x, n), called on numpy memory."""
         if n not in self._grids:
             tout = list(np.linspace(0.0, 1.0, n + 1)[1:])
-            self._grids[n] = ca.integrator(f"uniform{n}", "cvodes", self._flow_dae, 0.0, tout,
-                                           self._opts)
+            flow = ca.integrator(f"uniform{n}", "cvodes", self._flow_dae, 0.0, tout, self._opts)
+            x0, p = (ca.MX.sym(k, flow.size1_in(k)) for k in ("x0", "p"))
+            self._grids[n] = Direct(ca.Function(f"uniform{n}_states", [x0, p],
+                                                [flow(x0=x0, p=p)["xf"]]))
         return self._grids[n]
 
     def trajectory(self, x0: np.ndarray, w: np.ndarray, dt: float, n: int) -> np.ndarray:
         """States at dt·j/n, j = 1..n, under a constant load (shape (n, n_x))."""
-        out = self._uniform(n)(x0=np.asarray(x0) / self.x_scale, p=np.r_[w, dt])["xf"]
-        return np.array(out).T * self.x_scale
+        out = self._uniform(n)(np.asarray(x0) / self.x_scale, np.r_[w, dt])[0]
+        return out.T * self.x_scale
 
     def simulate(self, x0: np.ndarray, loads: LoadHistory, t: np.ndarray) -> Response:
         """Response on the grid t (sorted; load breakpoints inside the span are added).
