@@ -4,6 +4,12 @@ than one command produces."""
 from __future__ import annotations
 
 import csv
+import multiprocessing
+import shutil
+import tempfile
+import traceback
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -29,6 +35,57 @@ def pyplot() -> ModuleType:
     import matplotlib.pyplot as plt
 
     return plt
+
+
+Figure = tuple[Callable[..., None], str, tuple, dict]   # (plot, file name, args, kwargs)
+
+
+@contextmanager
+def drawn_aside(figures: list[Figure]) -> Iterator[Callable[[Path], list[str]]]:
+    """The figures drawn in a forked process while the command goes on: matplotlib's import
+    and the drawing are seconds of work on one core, beside simulations that leave the other
+    idle in places. Yields `collect(out)`, which waits for them, moves them into `out` and
+    returns their names (a figure that failed raises there, with its error). A process still
+    drawing when the block ends (a failure elsewhere) is stopped and its files removed: only
+    `collect` puts any into an output."""
+    scratch = Path(tempfile.mkdtemp(prefix="figures-"))
+    process = None
+    if figures:
+        process = multiprocessing.get_context("fork").Process(
+            target=_draw, args=(figures, scratch), daemon=True)
+        process.start()
+
+    def collect(out: Path) -> list[str]:
+        if process is None:
+            return []
+        process.join()
+        if process.exitcode != 0:
+            failed = scratch / "error.txt"
+            reason = failed.read_text().strip() if failed.exists() else \
+                f"the drawing process ended with status {process.exitcode}"
+            raise RuntimeError(f"figures: {reason}")
+        names = [name for _, name, _, _ in figures]
+        for name in names:
+            shutil.move(str(scratch / name), str(Path(out) / name))
+        return names
+
+    try:
+        yield collect
+    finally:
+        if process is not None and process.is_alive():
+            process.terminate()
+            process.join()
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _draw(figures: list[Figure], scratch: Path) -> None:
+    try:
+        for plot, name, args, kwargs in figures:
+            plot(scratch / name, *args, **kwargs)
+    except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
+        lines = traceback.format_exception_only(type(exc), exc)
+        (scratch / "error.txt").write_text(f"{name}: {''.join(lines).strip()}")
+        raise SystemExit(1) from None
 
 
 def plot_allowable(path: Path, b: Baseline, profiles: dict[str, np.ndarray] | None = None,

@@ -51,6 +51,7 @@ from studies._cli import (
     task_arguments,
 )
 from studies._reports import (
+    drawn_aside,
     plot_allowable,
     plot_map,
     print_cycle_table,
@@ -117,10 +118,9 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
 
 
 def solve(model: ScaraModel, task: Task, cases: list[Case], N: int, linear: bool,
-          dt_export: float, say: Progress, contact_check: bool = True
-          ) -> tuple[Baseline, MinTimeResult, dict, dict[str, ContactValidation]]:
-    """Baseline, optimum, the verification of every profile reported and (unless not
-    `contact_check`: then an empty dict) its validation under the compliant contact."""
+          dt_export: float, say: Progress
+          ) -> tuple[Baseline, MinTimeResult, dict[str, Verification]]:
+    """Baseline, optimum and the verification of every profile reported."""
     limits = (model.robot.v_max, model.robot.a_max) if task.z_axis_limits else (np.inf, np.inf)
     say(f"baseline: step responses of {len(cases)} cases at chamfer "
         f"{np.degrees(task.chamfer):g} deg" + (", z-axis limits on" if task.z_axis_limits else ""))
@@ -142,13 +142,24 @@ def solve(model: ScaraModel, task: Task, cases: list[Case], N: int, linear: bool
                                  linear=linear)
         result = planner.plan(baseline, dt_export=dt_export)
     say("verification: every profile re-simulated with DOP853 on a 10x finer grid")
-    profiles = [baseline.min_curve, baseline.constant_speed, result.profile]
-    if baseline.reference is not baseline.min_curve:
-        profiles.insert(1, baseline.reference)
+    profiles = reported_profiles(baseline, result)
     cache: dict = {}
     checks = {p.name: verify(model, cases, p, cache=cache) for p in profiles}
-    if not contact_check:
-        return baseline, result, checks, {}
+    return baseline, result, checks
+
+
+def reported_profiles(b: Baseline, r: MinTimeResult) -> list[SampledProfile]:
+    """The profiles the command reports: min-curve, (limited baseline,) constant speed,
+    optimal."""
+    profiles = [b.min_curve, b.constant_speed, r.profile]
+    if b.reference is not b.min_curve:
+        profiles.insert(1, b.reference)
+    return profiles
+
+
+def validate(model: ScaraModel, task: Task, cases: list[Case], profiles: list[SampledProfile],
+             say: Progress) -> dict[str, ContactValidation]:
+    """Every reported profile under the compliant contact, judged by the safety rule."""
     # imported here: the contact model is a second simulator that --no-contact never loads
     from ocp.contact_plan.insertion import InsertionTask
     from ocp.contact_plan.validation import validate_in_contact
@@ -157,8 +168,7 @@ def solve(model: ScaraModel, task: Task, cases: list[Case], N: int, linear: bool
     say(f"contact validation: every profile through the whole hole "
         f"(k_c = {insertion.law.stiffness:.3g} N/m, clearance {task.clearance * 1e6:g} µm), "
         "judged by the safety rule")
-    contact = {p.name: validate_in_contact(insertion, p) for p in profiles}
-    return baseline, result, checks, contact
+    return {p.name: validate_in_contact(insertion, p) for p in profiles}
 
 
 def summary(task: Task, robot_path: Path, cases: list[Case], b: Baseline, r: MinTimeResult,
@@ -330,68 +340,69 @@ def main(argv: list[str] | None = None) -> int:
     cases = build_cases(task)
     if not (args.cases_only or args.no_contact or args.no_recommended):
         check_box_depth(task, cases)
-    b, r, checks, contact = solve(model, task, cases, args.N, args.dynamics == "linearised",
-                                  args.dt_us / 1e6, say, contact_check=not args.no_contact)
-    profiles = [b.min_curve, b.constant_speed, r.profile]
-    if b.reference is not b.min_curve:
-        profiles.insert(1, b.reference)
-    recommended = None
-    if not (args.no_contact or args.no_recommended):
-        from ocp.contact_plan.insertion import InsertionTask
-        from ocp.contact_plan.recommended import recommended_plan
+    b, r, checks = solve(model, task, cases, args.N, args.dynamics == "linearised",
+                         args.dt_us / 1e6, say)
+    profiles = reported_profiles(b, r)
+    figures = [] if args.no_figures else [
+        (plot_allowable, "fig_allowable_profiles.png", (b, {p.name: p.on(b.t) for p in profiles}),
+         {"title": "Allowable insertion of every case and the profiles"}),
+        (plot_loads, "fig_optimal_loads.png", (cases, r.profile), {})]
+    # drawn while the contact simulations run; they enter the output last
+    with drawn_aside(figures) as figures_into:
+        contact = {} if args.no_contact else validate(model, task, cases, profiles, say)
+        recommended = None
+        if not (args.no_contact or args.no_recommended):
+            from ocp.contact_plan.insertion import InsertionTask
+            from ocp.contact_plan.recommended import recommended_plan
 
-        insertion = InsertionTask.of(model, task, cases)
-        recommended = recommended_plan(insertion, b, args.servo_hz, say,
-                                       reference=args.reference)
-    robustness = steps = None
-    if recommended is not None and not args.cases_only:
-        from ocp.contact_plan.recommended import robust_plan
-        from ocp.problem.misalignments import MisalignmentBox
+            insertion = InsertionTask.of(model, task, cases)
+            recommended = recommended_plan(insertion, b, args.servo_hz, say,
+                                           reference=args.reference)
+        robustness = steps = None
+        if recommended is not None and not args.cases_only:
+            from ocp.contact_plan.recommended import robust_plan
+            from ocp.problem.misalignments import MisalignmentBox
 
-        # the same insertion task: its rule's bound problems are built once
-        recommended, robustness, steps = robust_plan(insertion, task, b, recommended,
-                                                        MisalignmentBox.of(task), say=say)
-    cycle = None
-    if args.start_height is not None:
-        from ocp.contact_plan.comparison import compare_strategies  # only the cycle needs it
-        from ocp.contact_plan.insertion import InsertionTask
+            # the same insertion task: its rule's bound problems are built once
+            recommended, robustness, steps = robust_plan(insertion, task, b, recommended,
+                                                            MisalignmentBox.of(task), say=say)
+        cycle = None
+        if args.start_height is not None:
+            from ocp.contact_plan.comparison import compare_strategies  # only the cycle needs it
+            from ocp.contact_plan.insertion import InsertionTask
 
-        cycle = compare_strategies(InsertionTask.of(model, task, cases, args.start_height), b, r,
-                                   say)
-    with staged_output(args.out) as out:
-        data = summary(task, robot_path, cases, b, r, checks, contact, args.N, args.dynamics)
-        files = ["summary.yaml", "profiles.csv", "loads.csv"]
-        if cycle is not None:
-            data["cycle"] = cycle.summary
-            files += write_cycle_outputs(out, cycle, figures=not args.no_figures)
-        if recommended is not None:
-            data["recommended"] = recommended.summary()
-            if robustness is not None:
-                data["recommended"]["robustness"] = robustness.summary()
-            if steps is not None:
-                data["recommended"]["robust_steps"] = steps
-            write_recommended(out / "recommended.csv", recommended)
-            files.append("recommended.csv")
-            if robustness is not None:
-                from ocp.problem.misalignments import signed
+            cycle = compare_strategies(InsertionTask.of(model, task, cases, args.start_height),
+                                       b, r, say)
+        with staged_output(args.out) as out:
+            data = summary(task, robot_path, cases, b, r, checks, contact, args.N,
+                           args.dynamics)
+            files = ["summary.yaml", "profiles.csv", "loads.csv"]
+            if cycle is not None:
+                data["cycle"] = cycle.summary
+                files += write_cycle_outputs(out, cycle, figures=not args.no_figures)
+            if recommended is not None:
+                data["recommended"] = recommended.summary()
+                if robustness is not None:
+                    data["recommended"]["robustness"] = robustness.summary()
+                if steps is not None:
+                    data["recommended"]["robust_steps"] = steps
+                write_recommended(out / "recommended.csv", recommended)
+                files.append("recommended.csv")
+                if robustness is not None:
+                    from ocp.problem.misalignments import signed
 
-                write_samples(out / "box_samples.csv", robustness)
-                files.append("box_samples.csv")
-                if not args.no_figures:
-                    marks = np.array([signed(c) for c in cases])
-                    plot_map(out / "fig_box_peaks.png", robustness, robustness.box, marks,
-                             [c.name for c in cases])
-                    files.append("fig_box_peaks.png")
-        (out / "summary.yaml").write_text(yaml.safe_dump(data, sort_keys=False,
-                                                         allow_unicode=True))
-        write_profiles(out / "profiles.csv", profiles)
-        write_loads(out / "loads.csv", cases, r.profile)
-        if not args.no_figures:
-            plot_allowable(out / "fig_allowable_profiles.png", b,
-                           {p.name: p.on(b.t) for p in profiles},
-                           title="Allowable insertion of every case and the profiles")
-            plot_loads(out / "fig_optimal_loads.png", cases, r.profile)
-            files += ["fig_allowable_profiles.png", "fig_optimal_loads.png"]
+                    write_samples(out / "box_samples.csv", robustness)
+                    files.append("box_samples.csv")
+                    if not args.no_figures:
+                        marks = np.array([signed(c) for c in cases])
+                        plot_map(out / "fig_box_peaks.png", robustness, robustness.box, marks,
+                                 [c.name for c in cases])
+                        files.append("fig_box_peaks.png")
+            (out / "summary.yaml").write_text(yaml.safe_dump(data, sort_keys=False,
+                                                             allow_unicode=True))
+            write_profiles(out / "profiles.csv", profiles)
+            write_loads(out / "loads.csv", cases, r.profile)
+            files += figures_into(out)
     if not args.quiet:
         if cycle is not None:
             print_cycle_table(cycle.summary)

@@ -1,12 +1,14 @@
 """Faults injected, answered: IPOPT that fails or runs out of its
 iteration or time limit falls back to the verified baseline and says why; a simulation that
 fails mid-validation is one line naming the profile and the case, exit 3, nothing in --out;
-a sweep point past its time limit is recorded as failed and the sweep completes. Each fault
+a figure drawn aside that fails, or is abandoned, leaves nothing in the output; a sweep
+point past its time limit is recorded as failed and the sweep completes. Each fault
 is injected (a solver option, a monkeypatched call) so that nothing here runs long."""
 
 from __future__ import annotations
 
 import csv
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -24,6 +26,7 @@ import studies.sweep
 from ocp.rigid_plan.min_time import MinTimePlanner
 from ocp.sweep import grid, run_sweep
 from studies._cli import EXIT_INFEASIBLE, run
+from studies._reports import drawn_aside
 
 # the main command at its cheapest: rigid plan only, no figures, a coarse grid
 RIGID = ["--no-contact", "--no-figures", "-N", "20", "--quiet"]
@@ -119,6 +122,42 @@ def test_a_contact_simulation_that_fails_mid_validation_is_one_line_exit_3_nothi
     assert built().count("contact_a") == 2         # it failed mid-validation, not before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["integrators.log", "out", "task.yaml"]
     assert [p.name for p in out.iterdir()] == ["earlier.txt"]
+
+
+def _write(path: Path, text: str) -> None:
+    path.write_text(text)
+
+
+def _fail(path: Path) -> None:
+    raise ValueError("no data to draw")
+
+
+def _hang(path: Path) -> None:
+    time.sleep(60)
+
+
+def test_figures_drawn_aside_enter_the_output_only_when_collected(tmp_path):
+    """The figures drawn in a forked process: collected, they are in the output as drawn;
+    one that fails raises at collection, naming it and its error, and leaves nothing; a
+    process still drawing when the command fails is stopped, its files removed."""
+    out = tmp_path / "out"
+    out.mkdir()
+    with drawn_aside([(_write, "a.txt", ("one",), {}), (_write, "b.txt", ("two",), {})]) as into:
+        assert into(out) == ["a.txt", "b.txt"]
+    assert (out / "a.txt").read_text() == "one" and (out / "b.txt").read_text() == "two"
+
+    failed = tmp_path / "failed"
+    failed.mkdir()
+    failing = [(_fail, "c.txt", (), {})]
+    with pytest.raises(RuntimeError, match=r"figures: c\.txt: ValueError: no data to draw"), \
+            drawn_aside(failing) as into:
+        into(failed)
+    assert list(failed.iterdir()) == []
+
+    hanging = [(_write, "d.txt", ("x",), {}), (_hang, "e.txt", (), {})]
+    with pytest.raises(KeyError), drawn_aside(hanging):
+        raise KeyError("the command failed before the figures were collected")
+    assert not list(Path(tempfile.gettempdir()).glob("figures-*/d.txt"))
 
 
 # --------------------------------------------------------------------------------------------
