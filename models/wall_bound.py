@@ -163,6 +163,16 @@ def _minimise(delta: np.ndarray, t: np.ndarray, w: np.ndarray, q: np.ndarray,
     return delta
 
 
+def _minimise_both(d_a: np.ndarray, t_a: np.ndarray, d_b: np.ndarray, t_b: np.ndarray,
+                   w: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`_minimise` of the same rows from two starts at two multipliers, in one set of calls
+    (every row's result is its own, so each half is what it would be alone)."""
+    n = len(t_a)
+    both = _minimise(np.vstack([d_a, d_b]), np.r_[t_a, t_b], np.vstack([w, w]),
+                     np.vstack([q, q]))
+    return both[:n], both[n:]
+
+
 @dataclass
 class WallBound:
     """The largest later loads at energy E: per side normal force (N), |Fx|, |Fy| (N), |τz|
@@ -326,8 +336,7 @@ def bounds(problems: list[WallBoundProblem], energies, rounds: int = 40,
         if warm is not None and len(problems) == 1 and warm.get("signature") == signature:
             lo = warm["lo"] * np.exp(-WARM_WIDTH)
             hi = warm["hi"] * np.exp(WARM_WIDTH)
-            d_lo = _minimise(warm["d_lo"], lo, w, q)
-            d_hi = _minimise(warm["d_hi"], hi, w, q)
+            d_lo, d_hi = _minimise_both(warm["d_lo"], lo, warm["d_hi"], hi, w, q)
         else:    # from the rest: t where the quadratic model of U reaches E, bracketed ×4
             H = _newton(rest, np.zeros(n), np.zeros((n, 8)), q)[2]
             J = np.array([problems[i]._geometry(problems[i].rest)[1] for i in above])
@@ -348,8 +357,10 @@ def bounds(problems: list[WallBoundProblem], energies, rounds: int = 40,
         open_ = np.ones(n, bool)
         for _ in range(20):    # widen until U(Δ(lo)) ≤ E ≤ U(Δ(hi))
             rows = np.flatnonzero(open_)
-            U_lo = _value(d_lo[rows], lo[rows], w[rows], q[rows])[1]
-            U_hi = _value(d_hi[rows], hi[rows], w[rows], q[rows])[1]
+            m = len(rows)
+            U = _value(np.vstack([d_lo[rows], d_hi[rows]]), np.r_[lo[rows], hi[rows]],
+                       np.vstack([w[rows], w[rows]]), np.vstack([q[rows], q[rows]]))[1]
+            U_lo, U_hi = U[:m], U[m:]
             low, high = np.zeros(n, bool), np.zeros(n, bool)
             low[rows], high[rows] = U_lo > E[rows], U_hi < E[rows]
             open_ &= per_problem(low | high)
@@ -358,8 +369,8 @@ def bounds(problems: list[WallBoundProblem], energies, rounds: int = 40,
             lo = np.where(low, lo / 4.0, lo)
             hi = np.where(high, hi * 4.0, hi)
             rows = np.flatnonzero(open_)
-            d_lo[rows] = _minimise(d_lo[rows], lo[rows], w[rows], q[rows])
-            d_hi[rows] = _minimise(d_hi[rows], hi[rows], w[rows], q[rows])
+            d_lo[rows], d_hi[rows] = _minimise_both(d_lo[rows], lo[rows], d_hi[rows], hi[rows],
+                                                    w[rows], q[rows])
         # the root of g(x) = log(U(Δ(eˣ)) − U_rest) − log(E − U_rest), nearly linear in
         # x = log t (slope ≈ 2): a secant estimate, probed at ± precision/2, brackets the
         # root to `precision` in a round or two; a round that does not halve the bracket
@@ -370,8 +381,9 @@ def bounds(problems: list[WallBoundProblem], energies, rounds: int = 40,
                 E[rows] - rest_energy[rows])
 
         x_lo, x_hi = np.log(lo), np.log(hi)
-        g_lo = g(d_lo, x_lo, np.arange(n))
-        g_hi = g(d_hi, x_hi, np.arange(n))
+        every = np.arange(n)
+        g_both = g(np.vstack([d_lo, d_hi]), np.r_[x_lo, x_hi], np.r_[every, every])
+        g_lo, g_hi = g_both[:n], g_both[n:]
         bisect = np.zeros(n, bool)
         open_ = np.ones(n, bool)
         for _ in range(rounds):
