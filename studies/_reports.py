@@ -79,6 +79,7 @@ def drawn_aside(figures: list[Figure]) -> Iterator[Callable[[Path], list[str]]]:
 
 
 def _draw(figures: list[Figure], scratch: Path) -> None:
+    name = "before the first figure"
     try:
         for plot, name, args, kwargs in figures:
             plot(scratch / name, *args, **kwargs)
