@@ -350,58 +350,13 @@ def main(argv: list[str] | None = None) -> int:
     # drawn while the contact simulations run; they enter the output last
     with drawn_aside(figures) as figures_into:
         contact = {} if args.no_contact else validate(model, task, cases, profiles, say)
-        recommended = None
-        if not (args.no_contact or args.no_recommended):
-            from ocp.contact_plan.insertion import InsertionTask
-            from ocp.contact_plan.recommended import recommended_plan
-
-            insertion = InsertionTask.of(model, task, cases)
-            recommended = recommended_plan(insertion, b, args.servo_hz, say,
-                                           reference=args.reference)
-        robustness = steps = None
-        if recommended is not None and not args.cases_only:
-            from ocp.contact_plan.recommended import robust_plan
-            from ocp.problem.misalignments import MisalignmentBox
-
-            # the same insertion task: its rule's bound problems are built once
-            recommended, robustness, steps = robust_plan(insertion, task, b, recommended,
-                                                            MisalignmentBox.of(task), say=say)
-        cycle = None
-        if args.start_height is not None:
-            from ocp.contact_plan.comparison import compare_strategies  # only the cycle needs it
-            from ocp.contact_plan.insertion import InsertionTask
-
-            cycle = compare_strategies(InsertionTask.of(model, task, cases, args.start_height),
-                                       b, r, say)
+        recommended, robustness, steps, cycle = plans_in_contact(args, model, task, cases, b, r,
+                                                                 say)
         with staged_output(args.out) as out:
             data = summary(task, robot_path, cases, b, r, checks, contact, args.N,
                            args.dynamics)
-            files = ["summary.yaml", "profiles.csv", "loads.csv"]
-            if cycle is not None:
-                data["cycle"] = cycle.summary
-                files += write_cycle_outputs(out, cycle, figures=not args.no_figures)
-            if recommended is not None:
-                data["recommended"] = recommended.summary()
-                if robustness is not None:
-                    data["recommended"]["robustness"] = robustness.summary()
-                if steps is not None:
-                    data["recommended"]["robust_steps"] = steps
-                write_recommended(out / "recommended.csv", recommended)
-                files.append("recommended.csv")
-                if robustness is not None:
-                    from ocp.problem.misalignments import signed
-
-                    write_samples(out / "box_samples.csv", robustness)
-                    files.append("box_samples.csv")
-                    if not args.no_figures:
-                        marks = np.array([signed(c) for c in cases])
-                        plot_map(out / "fig_box_peaks.png", robustness, robustness.box, marks,
-                                 [c.name for c in cases])
-                        files.append("fig_box_peaks.png")
-            (out / "summary.yaml").write_text(yaml.safe_dump(data, sort_keys=False,
-                                                             allow_unicode=True))
-            write_profiles(out / "profiles.csv", profiles)
-            write_loads(out / "loads.csv", cases, r.profile)
+            files = write_outputs(out, args, data, cases, profiles, r, recommended, robustness,
+                                  steps, cycle)
             files += figures_into(out)
     if not args.quiet:
         if cycle is not None:
@@ -421,6 +376,67 @@ def main(argv: list[str] | None = None) -> int:
         if recommended is not None:
             print(recommended.instruction())
     return 0
+
+
+def plans_in_contact(args: argparse.Namespace, model: ScaraModel, task: Task, cases: list[Case],
+                     b: Baseline, r: MinTimeResult, say: Progress) -> tuple:
+    """What the options ask under the compliant contact beyond the validation: the recommended
+    plan, its search over the misalignment box and the robust steps, and the cycle; each None
+    where not asked."""
+    recommended = robustness = steps = cycle = None
+    if not (args.no_contact or args.no_recommended):
+        from ocp.contact_plan.insertion import InsertionTask
+        from ocp.contact_plan.recommended import recommended_plan
+
+        insertion = InsertionTask.of(model, task, cases)
+        recommended = recommended_plan(insertion, b, args.servo_hz, say,
+                                       reference=args.reference)
+        if not args.cases_only:
+            from ocp.contact_plan.recommended import robust_plan
+            from ocp.problem.misalignments import MisalignmentBox
+
+            # the same insertion task: its rule's bound problems are built once
+            recommended, robustness, steps = robust_plan(insertion, task, b, recommended,
+                                                            MisalignmentBox.of(task), say=say)
+    if args.start_height is not None:
+        from ocp.contact_plan.comparison import compare_strategies  # only the cycle needs it
+        from ocp.contact_plan.insertion import InsertionTask
+
+        cycle = compare_strategies(InsertionTask.of(model, task, cases, args.start_height),
+                                   b, r, say)
+    return recommended, robustness, steps, cycle
+
+
+def write_outputs(out: Path, args: argparse.Namespace, data: dict, cases: list[Case],
+                  profiles: list[SampledProfile], r: MinTimeResult, recommended, robustness,
+                  steps: list[dict] | None, cycle) -> list[str]:
+    """Every file but the figures drawn aside, into `out`; their names."""
+    files = ["summary.yaml", "profiles.csv", "loads.csv"]
+    if cycle is not None:
+        data["cycle"] = cycle.summary
+        files += write_cycle_outputs(out, cycle, figures=not args.no_figures)
+    if recommended is not None:
+        data["recommended"] = recommended.summary()
+        if robustness is not None:
+            data["recommended"]["robustness"] = robustness.summary()
+        if steps is not None:
+            data["recommended"]["robust_steps"] = steps
+        write_recommended(out / "recommended.csv", recommended)
+        files.append("recommended.csv")
+        if robustness is not None:
+            from ocp.problem.misalignments import signed
+
+            write_samples(out / "box_samples.csv", robustness)
+            files.append("box_samples.csv")
+            if not args.no_figures:
+                marks = np.array([signed(c) for c in cases])
+                plot_map(out / "fig_box_peaks.png", robustness, robustness.box, marks,
+                         [c.name for c in cases])
+                files.append("fig_box_peaks.png")
+    (out / "summary.yaml").write_text(yaml.safe_dump(data, sort_keys=False, allow_unicode=True))
+    write_profiles(out / "profiles.csv", profiles)
+    write_loads(out / "loads.csv", cases, r.profile)
+    return files
 
 
 def check_box_depth(task: Task, cases: list[Case]) -> None:
