@@ -230,6 +230,35 @@ def shooting(cases: int, steps: int, coefficients: int, every: int) -> ca.Functi
     return compiled_as(name, lambda: [_shooting(cases, steps, coefficients, every, name)])[0]
 
 
+@cache
+def shooting_values(cases: int, steps: int, coefficients: int, every: int) -> ca.Function:
+    """`shooting`'s rows and energies alone, without the sensitivities (a seventh of its
+    work): what a line search's trial point needs. The same operations on the same numbers,
+    so the same bits as `shooting`'s (a test compares them).
+
+        shoot_values(c, T, h, P, r, lim) -> (rows (ROWS cases, steps/every), energy (cases))
+    """
+    name = f"shoot_values_{cases}_{steps}_{coefficients}_{every}"
+    return compiled_as(name, lambda: [_shooting_values(cases, steps, coefficients, every,
+                                                       name)])[0]
+
+
+def _shooting_values(cases: int, steps: int, coefficients: int, every: int, name: str
+                     ) -> ca.Function:
+    step, size = carried_step(cases)
+    run = step.mapaccum("accumulated", steps, [0], [0])
+    B = clamped_basis(coefficients, np.linspace(0.0, 1.0, steps + 1))
+    c, T, h = ca.MX.sym("c", coefficients), ca.MX.sym("T"), ca.MX.sym("h")
+    Pm, rm, lm = ca.MX.sym("P", 14, cases), ca.MX.sym("r", N_ROBOT), ca.MX.sym("lim", N_LIMITS)
+    z = h * (ca.DM(B) @ c)       # as in `_shooting`: the same samples to the bit
+    carry0 = ca.vertcat(ca.MX.zeros(6 * cases), T / steps, ca.vec(Pm), rm, lm)
+    ends, rows, _ = run(carry0, ca.vertcat(z[:-1].T, z[1:].T))
+    _, _, energy = step(ends[:, -1], ca.DM.zeros(2))
+    pick = list(range(0, steps, every))
+    return ca.Function(name, [c, T, h, Pm, rm, lm], [rows[:, pick], energy.T],
+                       ["c", "T", "h", "P", "r", "lim"], ["rows", "energy"])
+
+
 def _shooting(cases: int, steps: int, coefficients: int, every: int, name: str) -> ca.Function:
     n = coefficients + 1
     step = sensitivity_step(n)

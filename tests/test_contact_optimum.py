@@ -11,7 +11,13 @@ import types
 import numpy as np
 import pytest
 
-from models.contact_stepper import ContactStepper, limit_parameters, robot_parameters, shooting
+from models.contact_stepper import (
+    ContactStepper,
+    limit_parameters,
+    robot_parameters,
+    shooting,
+    shooting_values,
+)
 from ocp.contact_plan.contact_ocp import ContactOCP
 from ocp.contact_plan.contact_optimum import contact_optimum, smoothstep
 from ocp.contact_plan.insertion import InsertionTask
@@ -81,6 +87,27 @@ def test_shooting_derivatives_match_finite_differences(model, task):
         assert np.abs(J[:, j] - fd).max() <= 1e-5 * np.abs(fd).max() + 1e-9
         np.testing.assert_allclose(energy_x[j], ((e1 - e0) / (2 * h)).ravel(), rtol=1e-5,
                                    atol=1e-12)
+
+
+def test_trial_points_values_are_the_shooting_functions_bits(model, task):
+    """The run without the sensitivities (what a line search's trial point costs) gives the
+    very rows and energies of the run with them, to the bit: the solver's path does not
+    depend on which of the two answered."""
+    from models.contact import law_parameters
+
+    cases = [c for c in build_cases(task) if c.name in "adh"]
+    insertion = InsertionTask.of(model, task, cases)
+    K, steps, every = 4, 300, 1
+    P = np.column_stack([law_parameters(c, insertion.law, 0.0, 2e-8) for c in cases])
+    args = [insertion.chamfer_end, P, robot_parameters(model), limit_parameters(insertion.limits)]
+    full, values = shooting(len(cases), steps, K, every), shooting_values(len(cases), steps, K,
+                                                                          every)
+    for c, T in ((np.array([0.0, 0.3, 0.7, 1.0]), 0.02), (np.array([0.0, 0.05, 0.9, 1.0]), 0.011)):
+        rows, _, energy, _ = (a.full() for a in full(c, T, *args))
+        rows_alone, energy_alone = (a.full() for a in values(c, T, *args))
+        assert rows.max() > 0.5                 # the cases pressed
+        assert np.array_equal(rows, rows_alone)
+        assert np.array_equal(energy.ravel(), energy_alone.ravel())
 
 
 def test_unbinding_loads_give_the_z_axis_own_fastest_move(model, robot):

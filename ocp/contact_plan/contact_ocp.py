@@ -46,6 +46,7 @@ from models.contact_stepper import (
     limit_parameters,
     robot_parameters,
     shooting,
+    shooting_values,
 )
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.moves import approach_time
@@ -100,16 +101,18 @@ IPOPT_OPTIONS = {        # solver="ipopt": the interior point, kept to compare w
 class Shooting(ca.Callback):
     """The compiled shooting function at one task's numbers, as a CasADi Function of
     x = [c_1 … c_{K−1}, T / T_ref]: every load row, then every case's energy at T. Its
-    Jacobian comes from the same compiled evaluation (the sensitivities ride along with the
-    states), kept for the last x."""
+    Jacobian comes from the compiled evaluation with the sensitivities riding along with the
+    states, asked only where the solver asks for the Jacobian; a value alone (a line search's
+    trial point) is the run without them, the same bits at a seventh of the work. The last
+    x's of each are kept."""
 
     def __init__(self, task: InsertionTask, coefficients: int, steps: int, every: int,
                  smooth: float, T_ref: float):
         ca.Callback.__init__(self)
         self.T_ref, self.K = T_ref, coefficients
         n = len(task.cases)
-        self.shoot = shooting(n, steps, coefficients, every)
-        self.direct = Direct(self.shoot)
+        self.direct = Direct(shooting(n, steps, coefficients, every))
+        self.values = Direct(shooting_values(n, steps, coefficients, every))
         gripper = task.model.robot.gripper_compliance
         P = np.column_stack([law_parameters(c, task.law, gripper, smooth) for c in task.cases])
         self.args = [task.chamfer_end, P, robot_parameters(task.model),
@@ -118,6 +121,7 @@ class Shooting(ca.Callback):
         self.n_rows = ROWS * n * self.picked
         self.n_cases = n
         self._last: tuple[bytes, np.ndarray, np.ndarray] | None = None
+        self._last_value: tuple[bytes, np.ndarray] | None = None
         self.construct("shooting", {})
 
     def get_n_in(self) -> int:
@@ -131,6 +135,18 @@ class Shooting(ca.Callback):
 
     def get_sparsity_out(self, i: int) -> ca.Sparsity:
         return ca.Sparsity.dense(self.n_rows + self.n_cases, 1)
+
+    def value(self, x: np.ndarray) -> np.ndarray:
+        """The rows and energies at x."""
+        x = np.asarray(x, float).ravel()
+        key = x.tobytes()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        if self._last_value is None or self._last_value[0] != key:
+            c = np.r_[0.0, x[:-1], 1.0]
+            rows, energy = self.values(c, x[-1] * self.T_ref, *self.args)
+            self._last_value = (key, np.r_[rows.ravel(order="F"), energy.ravel()])
+        return self._last_value[1]
 
     def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(rows and energies, their Jacobian by x) at x."""
@@ -155,8 +171,8 @@ class Shooting(ca.Callback):
         return True
 
     def eval_buffer(self, arg: tuple, res: tuple) -> int:
-        np.frombuffer(res[0], dtype=np.float64)[:] = self.evaluate(
-            np.frombuffer(arg[0], dtype=np.float64))[0]
+        np.frombuffer(res[0], dtype=np.float64)[:] = self.value(
+            np.frombuffer(arg[0], dtype=np.float64))
         return 0
 
     def has_jacobian(self) -> bool:

@@ -137,16 +137,31 @@ def verified_edge(strategy: Callable[[float], Strategy], v: float,
 
 
 def largest_safe(strategy: Callable[[float], Strategy], task: InsertionTask, start: float,
-                 rtol: float, what: str, stepper=None) -> float:
+                 rtol: float, what: str, stepper=None) -> tuple[float, Strategy]:
     """The edge of safety of a family of strategies indexed by a speed (`edge_of_safety`),
     searched on the exact simulation's peaks, or on the `stepper`'s; either way the answer is
-    then stepped down until the safety rule finds it safe."""
+    then stepped down until the safety rule finds it safe. Returns the speed and its
+    strategy."""
+    # the walk, Brent's method and the step to the safe side ask some speeds twice, and the
+    # answer's strategy is the one its last check made
+    made: dict[float, Strategy] = {}
+    peaks: dict[float, float] = {}
+
+    def make(v: float) -> Strategy:
+        if v not in made:
+            made[v] = strategy(v)
+        return made[v]
+
     def peak(v: float) -> float:
-        s = strategy(v)
-        return stepper_peak(stepper, task, s) if stepper else float(verdict(task, s).peaks.max())
+        if v not in peaks:
+            s = make(v)
+            peaks[v] = stepper_peak(stepper, task, s) if stepper else \
+                float(verdict(task, s).peaks.max())
+        return peaks[v]
 
     v = edge_of_safety(peak, start, rtol, what)
-    return verified_edge(strategy, v, lambda s: verdict(task, s).safe, 1.0 - 2 * rtol)
+    v = verified_edge(make, v, lambda s: verdict(task, s).safe, 1.0 - 2 * rtol)
+    return v, make(v)
 
 
 def largest_safe_speed(task: InsertionTask, start: float = 1e-4, rtol: float = 1e-2,
@@ -158,7 +173,7 @@ def largest_safe_speed(task: InsertionTask, start: float = 1e-4, rtol: float = 1
     def make(v: float) -> Strategy:
         return constant_speed_strategy(task, v)
 
-    return make(largest_safe(make, task, start, rtol, "at constant speed", stepper))
+    return largest_safe(make, task, start, rtol, "at constant speed", stepper)[1]
 
 
 def speed_capped(profile: SampledProfile, v_cap: float, a_max: float, H: float,
@@ -187,5 +202,5 @@ def largest_safe_cap(task: InsertionTask, profile: SampledProfile, H: float,
     def make(v: float) -> Strategy:
         return stop_and_cross_strategy(task, speed_capped(profile, v, task.a_max, H))
 
-    v = largest_safe(make, task, start, rtol, f"with {profile.name} capped", stepper)
-    return make(v), v
+    v, s = largest_safe(make, task, start, rtol, f"with {profile.name} capped", stepper)
+    return s, v
