@@ -310,16 +310,19 @@ WARM_WIDTH = 0.03   # a warm start's bracket: the last one's ends moved this far
 
 
 def bounds(problems: list[WallBoundProblem], energies, rounds: int = 40,
-           precision: float = 1e-7, warm: dict | None = None) -> list[WallBound]:
+           precision: float = 1e-7, warm: dict | list[dict | None] | None = None
+           ) -> list[WallBound]:
     """`WallBoundProblem.bound` of each problem at its energy, all subproblems of all
     problems in the same mapped calls. A problem's bracket is widened and narrowed until
     every one of its own subproblems is within `precision` (and no longer), so each answer
     is the one its problem gives alone, whatever it is batched with.
 
-    `warm` (one problem only): a dict that keeps the brackets and minimisers of the last
-    call; a next call whose problem has the same subproblems starts from them, widened by
-    WARM_WIDTH, instead of from the rest (for a sequence of nearby points, such as a local
-    search's: still an upper bound to `precision`, but one that depends on the sequence)."""
+    `warm`: one dict per problem (or one dict for a single problem) that keeps the brackets
+    and minimisers of that problem's last call; a next call whose problem has the same
+    subproblems starts from them, widened by WARM_WIDTH, instead of from the rest (for a
+    sequence of nearby points, such as a local search's: still an upper bound to
+    `precision`, but one that depends on the sequence). A problem's rows start and end as
+    they would alone, so several searches can share the calls."""
     energies = np.asarray(energies, float)
     values = np.array([np.abs(p.loads_at(p.rest)) for p in problems]).reshape(len(problems), 7)
     above = [i for i, p in enumerate(problems) if energies[i] > p.rest_energy]
@@ -332,21 +335,36 @@ def bounds(problems: list[WallBoundProblem], energies, rounds: int = 40,
         E = energies[owner]
         n = len(owner)
         rest_energy = np.array([problems[i].rest_energy for i in owner])
-        signature = (w != 0.0).tobytes() + load.tobytes()
-        if warm is not None and len(problems) == 1 and warm.get("signature") == signature:
-            lo = warm["lo"] * np.exp(-WARM_WIDTH)
-            hi = warm["hi"] * np.exp(WARM_WIDTH)
-            d_lo, d_hi = _minimise_both(warm["d_lo"], lo, warm["d_hi"], hi, w, q)
-        else:    # from the rest: t where the quadratic model of U reaches E, bracketed ×4
-            H = _newton(rest, np.zeros(n), np.zeros((n, 8)), q)[2]
-            J = np.array([problems[i]._geometry(problems[i].rest)[1] for i in above])
-            J = J[np.searchsorted(above, owner)]
-            slope = np.einsum("ki,kij->kj", w, J)        # ∇(wᵀo) at the rest
+        if isinstance(warm, dict):       # one problem's; ignored for several
+            warms = [warm] if len(problems) == 1 else [None] * len(problems)
+        else:
+            warms = [None] * len(problems) if warm is None else list(warm)
+        signatures = {i: (w[owner == i] != 0.0).tobytes() + load[owner == i].tobytes()
+                      for i in above}
+        hot = np.array([warms[i] is not None and warms[i].get("signature") == signatures[i]
+                        for i in owner], bool)
+        lo, hi = np.empty(n), np.empty(n)
+        d_lo, d_hi = np.empty((n, 3)), np.empty((n, 3))
+        if hot.any():     # from the last call's brackets and minimisers
+            rows = np.flatnonzero(hot)
+            kept = {i: warms[i] for i in np.unique(owner[rows])}
+            lo[rows] = np.concatenate([kept[i]["lo"] for i in kept]) * np.exp(-WARM_WIDTH)
+            hi[rows] = np.concatenate([kept[i]["hi"] for i in kept]) * np.exp(WARM_WIDTH)
+            d_lo[rows], d_hi[rows] = _minimise_both(
+                np.vstack([kept[i]["d_lo"] for i in kept]), lo[rows],
+                np.vstack([kept[i]["d_hi"] for i in kept]), hi[rows], w[rows], q[rows])
+        if not hot.all():  # from the rest: t where the quadratic model of U reaches E, ×4
+            rows = np.flatnonzero(~hot)
+            cold = [i for i in above if not hot[owner == i].any()]
+            H = _newton(rest[rows], np.zeros(len(rows)), np.zeros((len(rows), 8)), q[rows])[2]
+            J = np.array([problems[i]._geometry(problems[i].rest)[1] for i in cold])
+            J = J[np.searchsorted(cold, owner[rows])]
+            slope = np.einsum("ki,kij->kj", w[rows], J)        # ∇(wᵀo) at the rest
             curvature = np.einsum("ki,kij,kj->k", slope, np.linalg.inv(H), slope)
-            t_mid = np.sqrt(2.0 * (E - rest_energy) / np.maximum(curvature, 1e-300))
-            lo, hi = t_mid / 2.0, t_mid * 2.0
-            d_lo = _minimise(rest, lo, w, q)
-            d_hi = _minimise(d_lo, hi, w, q)
+            t_mid = np.sqrt(2.0 * (E[rows] - rest_energy[rows]) / np.maximum(curvature, 1e-300))
+            lo[rows], hi[rows] = t_mid / 2.0, t_mid * 2.0
+            d_lo[rows] = _minimise(rest[rows], lo[rows], w[rows], q[rows])
+            d_hi[rows] = _minimise(d_lo[rows], hi[rows], w[rows], q[rows])
 
         def per_problem(flags: np.ndarray) -> np.ndarray:
             """Rows whose problem has any flagged row."""
@@ -409,8 +427,11 @@ def bounds(problems: list[WallBoundProblem], energies, rounds: int = 40,
                     value[~below & inside], d[~below & inside]
             bisect[rows] = (x_hi[rows] - x_lo[rows]) > 0.5 * width
         lo, hi = np.exp(x_lo), np.exp(x_hi)
-        if warm is not None and len(problems) == 1:
-            warm.update(signature=signature, lo=lo, hi=hi, d_lo=d_lo, d_hi=d_hi)
+        for i in above:
+            if warms[i] is not None:
+                mine = owner == i
+                warms[i].update(signature=signatures[i], lo=lo[mine], hi=hi[mine],
+                                d_lo=d_lo[mine], d_hi=d_hi[mine])
         upper = _value(d_hi, hi, w, q)[2]     # ≥ the maximum: hi ≥ the dual's root
         np.maximum.at(values, (owner, load), upper)
     return [p._finish(e, v) for p, e, v in zip(problems, energies, values)]

@@ -20,6 +20,7 @@ from ocp.contact_plan.robustness import (
     ContactSearch,
     Peaks,
     climb,
+    climbs_together,
     exact_check,
     robust_strategy,
     search_contact,
@@ -106,6 +107,22 @@ def test_rigid_search_finds_the_worst_of_a_brute_force_grid(model, task, cases):
     assert found.worst_violation >= grid.max() * (1 - 1e-3)
     assert checker.violation(found.worst)[0] == pytest.approx(found.worst_violation)
     assert box.contains(found.worst).all()
+
+
+def test_climbs_side_by_side_are_each_the_climb_alone(insertion, task, fast):
+    """Three climbs whose points are judged in shared stacks (the stepper's cases and the
+    bound's subproblems in the same calls, each bound warm-started from its own climb) walk
+    the paths of the three climbed one after the other, to the bit (the bound is on, so its
+    warm starts are compared too)."""
+    box = MisalignmentBox.of(task)
+    checker = ContactChecker(insertion, task, fast)
+    starts = np.array([[40e-6, -45e-6, 0.15e-3], [-30e-6, 20e-6, -0.1e-3],
+                       [50e-6, 50e-6, 0.2e-3]])
+    alone = [climb(checker, box, s, 12) for s in starts]
+    together = climbs_together(checker, box, starts, 12)
+    for (p, v, n), (q, w, m) in zip(alone, together):
+        assert np.array_equal(p, q) and v == w and n == m
+    assert max(v for _, v, _ in alone) > 1.0      # the climbs reach points over the allowable
 
 
 def test_contact_search_finds_the_worst_of_a_brute_force_grid(insertion, task, fast):

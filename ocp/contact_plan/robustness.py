@@ -26,6 +26,7 @@ worst point as a case if it is not safe, and plans again.
 from __future__ import annotations
 
 import multiprocessing
+import threading
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -101,24 +102,27 @@ class ContactChecker:
     def z(self, t: np.ndarray) -> np.ndarray:
         return np.interp(t, self.strategy.t, self.strategy.z)
 
-    def bound_ratios(self, cases: list[Case], energy: np.ndarray) -> np.ndarray:
+    def bound_ratios(self, cases: list[Case], energy: np.ndarray,
+                     warm: list[dict] | None = None) -> np.ndarray:
         """Each case's later bound / allowable at its energy in the hole (all in one batch;
-        a single case warm-started from the last single case, see `climb`)."""
+        `warm`: each case's warm start from its climb's last point, see `climb`)."""
         rule = self.task.rule
         problems = [WallBoundProblem(c, rule.law, rule.compliance, rule.limits,
                                      self.task.model.robot.gripper_compliance) for c in cases]
-        warm = self.warm if len(cases) == 1 else None   # None outside a climb
+        if warm is None and len(cases) == 1 and self.warm is not None:
+            warm = [self.warm]                       # a single climb's (`climb`)
         return np.array([b.ratio for b in wall_bounds(problems, energy, precision=BOUND_PRECISION,
                                                       warm=warm)])
 
-    def _stack(self, cases: list[Case], size: int, bounds: bool) -> tuple[np.ndarray, ...]:
+    def _stack(self, cases: list[Case], size: int, bounds: bool,
+               warm: list[dict] | None = None) -> tuple[np.ndarray, ...]:
         """One stack through the stepper (padded to `size` by repeating its last case) and
         each case's later bound (0 if not `bounds`)."""
         padded = cases + [cases[-1]] * (size - len(cases))
         stepper = ContactStepper(self.task.model, padded, self.task.law, self.task.limits)
         rows, energy = stepper.row_peaks(self.z, self.end)
         rows, energy = rows[:len(cases)], energy[:len(cases)]
-        bound = self.bound_ratios(cases, energy) if bounds else np.zeros(len(cases))
+        bound = self.bound_ratios(cases, energy, warm) if bounds else np.zeros(len(cases))
         return rows, energy, bound
 
     def peaks_of(self, cases: list[Case], bounds: bool | None = None) -> Peaks:
@@ -158,6 +162,21 @@ class ContactChecker:
     def ratio(self, point: np.ndarray) -> float:
         """The safety rule's number for one point (a stack of one)."""
         return float(self.peaks(np.asarray(point, float)[None]).ratio[0])
+
+    def ratios(self, points: np.ndarray, warm: list[dict]) -> np.ndarray:
+        """The safety rule's number for each point, in one stack here, each point's bound
+        warm-started from `warm` (its climb's; `climbs_together`): each number is the one
+        the point has alone with that warm start (the stack's cases and the bound's
+        subproblems only share the calls)."""
+        points = np.atleast_2d(np.asarray(points, float))
+        out = np.zeros(len(points))        # the aligned point touches nothing
+        moved = np.flatnonzero(np.any(points != 0.0, axis=1))
+        if len(moved):
+            rows, _, bound = self._stack(cases_at(self.problem, points[moved]), len(moved),
+                                         self.bounds, [warm[k] for k in moved])
+            out[moved] = np.maximum(rows.max(axis=1), bound)
+        self.evaluations += len(moved)
+        return out
 
 
 _WORKER: dict = {}   # what forked workers inherit
@@ -256,17 +275,21 @@ class ContactSearch:
 
 
 def climb(checker: ContactChecker, box: MisalignmentBox, start: np.ndarray,
-          evaluations: int) -> tuple[np.ndarray, float, int]:
+          evaluations: int, ratio: Callable[[np.ndarray], float] | None = None
+          ) -> tuple[np.ndarray, float, int]:
     """Bounded Nelder–Mead on −ratio from `start`, in the box's unit coordinates; the best
     point seen, its value, the evaluations spent. Each point's energy bound starts from the
     last point's of the same climb (nearby: a few Newton steps instead of a solve from the
-    rest), so a climb's numbers depend on its own path only."""
-    checker.warm = {}
+    rest), so a climb's numbers depend on its own path only. `ratio`: the point's number
+    (default: the checker's, warm-started on `checker.warm`)."""
+    if ratio is None:
+        checker.warm = {}
+        ratio = checker.ratio
     seen: list[tuple[float, np.ndarray]] = []
 
     def f(u: np.ndarray) -> float:
         p = box.scaled(np.clip(u, 0.0, 1.0))
-        value = checker.ratio(p)
+        value = ratio(p)
         seen.append((value, p))
         return -value
 
@@ -283,25 +306,98 @@ def climb(checker: ContactChecker, box: MisalignmentBox, start: np.ndarray,
     return point, value, len(seen)
 
 
+def climbs_together(checker: ContactChecker, box: MisalignmentBox, starts: np.ndarray,
+                    evaluations: int) -> list[tuple[np.ndarray, float, int]]:
+    """`climb` from each start, the climbs side by side: each runs in a thread, and every
+    round the points all live climbs ask for are judged in one stack (`ContactChecker.ratios`,
+    each with its own climb's warm start), which costs little more than one point's bound.
+    Each climb's path and numbers are the ones it has alone."""
+    n = len(starts)
+    warm: list[dict] = [{} for _ in range(n)]
+    asked: dict[int, np.ndarray] = {}
+    answered: dict[int, float] = {}
+    live = set(range(n))
+    results: list = [None] * n
+    failed: list[BaseException] = []
+    turn = threading.Condition()
+
+    def ratio_of(k: int) -> Callable[[np.ndarray], float]:
+        def ratio(p: np.ndarray) -> float:
+            with turn:
+                asked[k] = p
+                turn.notify_all()
+                turn.wait_for(lambda: k in answered or bool(failed))
+                if failed:
+                    raise RuntimeError("another climb's evaluation failed")
+                return answered.pop(k)
+        return ratio
+
+    def run(k: int) -> None:
+        try:
+            results[k] = climb(checker, box, starts[k], evaluations, ratio_of(k))
+        except BaseException as exc:  # noqa: BLE001 - raised again by the caller's thread
+            with turn:
+                failed.append(exc)
+        finally:
+            with turn:
+                live.discard(k)
+                turn.notify_all()
+
+    threads = [threading.Thread(target=run, args=(k,), daemon=True) for k in range(n)]
+    for t in threads:
+        t.start()
+    try:
+        while True:
+            with turn:
+                turn.wait_for(lambda: failed or live <= set(asked))
+                if failed or not live:
+                    break
+                batch = sorted(asked)
+                points = np.array([asked.pop(k) for k in batch])
+            values = checker.ratios(points, [warm[k] for k in batch])
+            with turn:
+                answered.update(zip(batch, map(float, values)))
+                turn.notify_all()
+    except BaseException as exc:
+        with turn:
+            failed.append(exc)
+            turn.notify_all()
+        raise
+    finally:
+        for t in threads:
+            t.join()
+    if failed:
+        raise failed[0]
+    return results
+
+
 def climbs_from(checker: ContactChecker, box: MisalignmentBox, starts: np.ndarray,
                 evaluations: int) -> list[tuple[np.ndarray, float, int]]:
-    """`climb` on the checker's ratio from each start, the climbs in the task's worker
-    processes (forked; each climb is sequential, the climbs are independent)."""
+    """`climb` on the checker's ratio from each start: the starts shared round-robin among
+    the task's worker processes (forked), each worker's climbs side by side
+    (`climbs_together`)."""
     workers = max(1, min(checker.task.workers, len(starts)))
-    stepper_run(1, STEPS)                 # the one-case library, before any fork
-    bound_functions()
+    for size in range(1, -(-len(starts) // workers) + 1):
+        stepper_run(size, STEPS)          # the stacks a worker's climbs make, and the bound,
+    bound_functions()                     # loaded before any fork
+    groups = [list(range(j, len(starts), workers)) for j in range(workers)]
     if workers == 1:
-        return [climb(checker, box, s, evaluations) for s in starts]
+        return climbs_together(checker, box, np.asarray(starts), evaluations)
     _WORKER["checker"], _WORKER["box"] = checker, box
     context = multiprocessing.get_context("fork")
     with ProcessPoolExecutor(workers, mp_context=context) as pool:
-        found = list(pool.map(_climb_in_worker, starts, [evaluations] * len(starts)))
+        parts = list(pool.map(_climbs_in_worker, [np.asarray(starts)[g] for g in groups],
+                              [evaluations] * workers))
+    found: list = [None] * len(starts)
+    for g, part in zip(groups, parts):
+        for k, f in zip(g, part):
+            found[k] = f
     checker.evaluations += sum(f[2] for f in found)   # the workers' counts are their own
     return found
 
 
-def _climb_in_worker(start: np.ndarray, evaluations: int) -> tuple[np.ndarray, float, int]:
-    return climb(_WORKER["checker"], _WORKER["box"], start, evaluations)
+def _climbs_in_worker(starts: np.ndarray, evaluations: int) -> list[tuple[np.ndarray, float, int]]:
+    return climbs_together(_WORKER["checker"], _WORKER["box"], starts, evaluations)
 
 
 def search_contact(checker: ContactChecker, box: MisalignmentBox, plan: str = "",
