@@ -246,9 +246,9 @@ def cycle_benchmark(repeats: int, say: Progress) -> int:
     import tempfile
 
     from models.contact_stepper import ContactStepper
+    from ocp.contact_plan.comparison import safe_heuristics
     from ocp.contact_plan.contact_optimum import contact_optimum
     from ocp.contact_plan.insertion import InsertionTask
-    from ocp.contact_plan.strategies import largest_safe_cap, largest_safe_speed
 
     task = load_task()
     model = ScaraModel(load_robot())
@@ -260,8 +260,7 @@ def cycle_benchmark(repeats: int, say: Progress) -> int:
         b = plan_baseline(model, cases)
         t0 = time.perf_counter()
         stepper = ContactStepper(model, cases, insertion.law, insertion.limits)
-        paper, _ = largest_safe_cap(insertion, b.min_curve, b.H, stepper=stepper)
-        constant = largest_safe_speed(insertion, stepper=stepper)
+        constant, paper, _, _ = safe_heuristics(insertion, b, stepper)   # as studies.cycle
         t1 = time.perf_counter()
         opt = contact_optimum(insertion, paper, [constant], reference=False)
         t2 = time.perf_counter()

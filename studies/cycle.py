@@ -79,10 +79,12 @@ def main(argv: list[str] | None = None) -> int:
     cases = build_cases(task)
     dt = args.dt_us / 1e6          # its range checked with the arguments
 
-    say(f"baseline and rigid optimum: {len(cases)} cases")
+    say(f"baseline: {len(cases)} cases (the rigid optimum is solved beside the first searches)")
     b = plan_baseline(model, cases, dt_export=dt)
-    rigid = MinTimePlanner(model, cases, b.H, b.reference.crossing).plan(b, dt_export=dt)
-    comparison = compare_strategies(InsertionTask.of(model, task, cases), b, rigid, say)
+    comparison = compare_strategies(
+        InsertionTask.of(model, task, cases), b,
+        lambda: MinTimePlanner(model, cases, b.H, b.reference.crossing).plan(b, dt_export=dt),
+        say)
     summary = {"H_m": float(b.H), "T_min_rigid_s": float(b.min_curve.crossing),
                **comparison.summary, "task": task.raw, "robot": str(robot_path)}
     if args.robust:   # the constant speed, the paper's made safe, the contact optimum

@@ -23,6 +23,7 @@ import argparse
 import csv
 import platform
 import time
+from contextlib import AbstractContextManager, nullcontext
 from importlib.metadata import version
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -348,10 +349,10 @@ def main(argv: list[str] | None = None) -> int:
          {"title": "Allowable insertion of every case and the profiles"}),
         (plot_loads, "fig_optimal_loads.png", (cases, r.profile), {})]
     # drawn while the contact simulations run; they enter the output last
-    with drawn_aside(figures) as figures_into:
+    with drawn_aside(figures) as figures_into, cap_search(args, model, task, cases, b) as cap:
         contact = {} if args.no_contact else validate(model, task, cases, profiles, say)
         recommended, robustness, steps, cycle = plans_in_contact(args, model, task, cases, b, r,
-                                                                 say)
+                                                                 say, cap)
         with staged_output(args.out) as out:
             data = summary(task, robot_path, cases, b, r, checks, contact, args.N,
                            args.dynamics)
@@ -378,11 +379,24 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def cap_search(args: argparse.Namespace, model: ScaraModel, task: Task, cases: list[Case],
+               b: Baseline) -> AbstractContextManager:
+    """The recommended plan's first search, on one core, started in a forked process so that
+    the validation's simulations run beside it (`recommended.paper_cap_search`); None where
+    no plan is asked."""
+    if args.no_contact or args.no_recommended:
+        return nullcontext()
+    from ocp.contact_plan.insertion import InsertionTask
+    from ocp.contact_plan.recommended import paper_cap_search
+
+    return paper_cap_search(InsertionTask.of(model, task, cases), b)
+
+
 def plans_in_contact(args: argparse.Namespace, model: ScaraModel, task: Task, cases: list[Case],
-                     b: Baseline, r: MinTimeResult, say: Progress) -> tuple:
+                     b: Baseline, r: MinTimeResult, say: Progress, cap=None) -> tuple:
     """What the options ask under the compliant contact beyond the validation: the recommended
-    plan, its search over the misalignment box and the robust steps, and the cycle; each None
-    where not asked."""
+    plan (`cap`: its first search, started by `cap_search`), its search over the misalignment
+    box and the robust steps, and the cycle; each None where not asked."""
     recommended = robustness = steps = cycle = None
     if not (args.no_contact or args.no_recommended):
         from ocp.contact_plan.insertion import InsertionTask
@@ -390,7 +404,7 @@ def plans_in_contact(args: argparse.Namespace, model: ScaraModel, task: Task, ca
 
         insertion = InsertionTask.of(model, task, cases)
         recommended = recommended_plan(insertion, b, args.servo_hz, say,
-                                       reference=args.reference)
+                                       reference=args.reference, cap_search=cap)
         if not args.cases_only:
             from ocp.contact_plan.recommended import robust_plan
             from ocp.problem.misalignments import MisalignmentBox
@@ -403,7 +417,7 @@ def plans_in_contact(args: argparse.Namespace, model: ScaraModel, task: Task, ca
         from ocp.contact_plan.insertion import InsertionTask
 
         cycle = compare_strategies(InsertionTask.of(model, task, cases, args.start_height),
-                                   b, r, say)
+                                   b, lambda: r, say)
     return recommended, robustness, steps, cycle
 
 

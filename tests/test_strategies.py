@@ -8,16 +8,21 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from models.contact_stepper import ContactStepper
+from models.errors import InfeasibleError
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.moves import approach_time, in_hole_move
 from ocp.contact_plan.strategies import (
+    cap_edge,
     constant_speed_strategy,
     largest_safe_cap,
     largest_safe_speed,
     speed_capped,
+    speed_edge,
     stop_and_cross_strategy,
     verdict,
 )
+from ocp.forked import Forked
 from ocp.problem.cases import build_cases
 from ocp.problem.task import load_task
 from ocp.rigid_plan.baseline import plan_baseline
@@ -105,6 +110,28 @@ def test_capping_the_min_curve_speed_until_safe(model, robot):
 
     assert not all(safe_at(v_cap * (1 + 0.05 * k)) for k in range(1, 11))
     assert s.approach_s == pytest.approx(plain.approach_s)   # the stop at contact is kept
+
+
+def test_a_search_in_a_forked_process_is_the_search_here(model):
+    """Case a alone: the cap's search on the fast simulator, run in a forked process beside
+    this one, gives the cap of the same search run here to the bit, and the plan made from
+    it is the plan of the whole search; a search that cannot succeed raises its error here."""
+    task = load_task()
+    case = build_cases(task)[0]
+    insertion = InsertionTask.of(model, task, [case])
+    b = plan_baseline(model, [case])
+    stepper = ContactStepper(model, insertion.cases, insertion.law, insertion.limits)
+    with Forked(cap_edge, insertion, b.min_curve, b.H, stepper) as there:
+        here = cap_edge(insertion, b.min_curve, b.H, stepper)
+        assert there.result() == here
+    whole, v_whole = largest_safe_cap(insertion, b.min_curve, b.H, stepper=stepper)
+    given, v_given = largest_safe_cap(insertion, b.min_curve, b.H, edge=here)
+    assert v_given == v_whole
+    assert np.array_equal(given.z, whole.z) and np.array_equal(given.t, whole.t)
+    # from 0.2 m/s down by 1.5⁶ (17.6 mm/s) nothing is safe: the walk gives up, and says so
+    with Forked(speed_edge, insertion, stepper, 0.2) as hopeless, \
+            pytest.raises(InfeasibleError, match="at constant speed"):
+        hopeless.result()
 
 
 @pytest.mark.parametrize("speed, expected", [(0.5e-3, "safe"), (10e-3, "unsafe")])

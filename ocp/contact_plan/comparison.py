@@ -10,7 +10,9 @@ every strategy reported is verified by the exact simulation (CVODES, nonlinear r
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeVar
 
 from models.contact import ContactResponse
 from models.contact_stepper import ContactStepper
@@ -19,12 +21,17 @@ from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.safety import SETTLE_PERIODS, Verdict
 from ocp.contact_plan.strategies import (
     Strategy,
+    cap_edge,
     largest_safe_cap,
     largest_safe_speed,
+    speed_edge,
     stop_and_cross_strategy,
 )
+from ocp.forked import Forked
 from ocp.rigid_plan.baseline import Baseline
 from ocp.rigid_plan.min_time import MinTimeResult
+
+R = TypeVar("R")
 
 
 @dataclass
@@ -40,27 +47,24 @@ class StrategyComparison:
         return [(s, self.task.responses(s.t, s.z)) for s in self.strategies]
 
 
-def compare_strategies(task: InsertionTask, b: Baseline, rigid: MinTimeResult,
+def compare_strategies(task: InsertionTask, b: Baseline, rigid: Callable[[], MinTimeResult],
                        say=lambda s: None) -> StrategyComparison:
-    """The five strategies of the module docstring, each judged by the safety rule."""
+    """The five strategies of the module docstring, each judged by the safety rule. `rigid`
+    gives the rigid optimum: it is called (solved, say) while the two heuristics' searches
+    run in forked processes."""
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
     stepper = ContactStepper(task.model, task.cases, task.law, task.limits)
     timing["simulator_build_s"] = time.perf_counter() - t0
 
-    say("constant speed: the largest safe speed (Brent's method on the fast simulation)")
+    say("constant speed and the paper's strategy: the largest safe speed and the largest safe "
+        "cap on the min-curve's speed (Brent's method on the fast simulation), side by side")
     t0 = time.perf_counter()
-    constant = largest_safe_speed(task, stepper=stepper)
-    constant.name = f"constant speed {constant.contact_speed * 1e3:.3f} mm/s"
-    timing["constant_speed_search_s"] = time.perf_counter() - t0
-    say("paper's strategy: the largest safe cap on the min-curve's speed")
-    t0 = time.perf_counter()
-    paper_safe, cap = largest_safe_cap(task, b.min_curve, b.H, stepper=stepper)
-    paper_safe.name = f"paper, made safe (crossing capped at {cap * 1e3:.3f} mm/s)"
-    timing["paper_cap_search_s"] = time.perf_counter() - t0
+    constant, paper_safe, cap, rigid_result = safe_heuristics(task, b, stepper, rigid)
+    timing["heuristic_searches_s"] = time.perf_counter() - t0
     paper = stop_and_cross_strategy(task, b.min_curve)
     paper.name = "paper, as published (min-curve)"
-    unsafe = stop_and_cross_strategy(task, rigid.profile)
+    unsafe = stop_and_cross_strategy(task, rigid_result.profile)
     unsafe.name = "rigid optimum (min-time NLP)"
     say(f"contact-consistent optimum: {len(task.cases)} cases in the loop, from the paper's "
         "made safe")
@@ -104,6 +108,24 @@ def compare_strategies(task: InsertionTask, b: Baseline, rigid: MinTimeResult,
         "timing_s": timing,
     }
     return StrategyComparison(summary, [s for s, _ in strategies], task)
+
+
+def safe_heuristics(task: InsertionTask, b: Baseline, stepper: ContactStepper,
+                    meanwhile: Callable[[], R] = lambda: None
+                    ) -> tuple[Strategy, Strategy, float, R]:
+    """The largest safe constant speed and the paper's strategy made safe (with its cap, m/s):
+    both edges searched on the `stepper` side by side (each search is one core's work: the
+    cap's in a forked process, the speed's in another while this one runs `meanwhile`), then
+    verified here by the exact simulation. Returns both, the cap and what `meanwhile` gave."""
+    with Forked(speed_edge, task, stepper) as speed, \
+            Forked(cap_edge, task, b.min_curve, b.H, stepper) as cap:
+        value = meanwhile()
+        speed, cap = speed.result(), cap.result()
+    constant = largest_safe_speed(task, edge=speed)
+    constant.name = f"constant speed {constant.contact_speed * 1e3:.3f} mm/s"
+    paper_safe, cap = largest_safe_cap(task, b.min_curve, b.H, edge=cap)
+    paper_safe.name = f"paper, made safe (crossing capped at {cap * 1e3:.3f} mm/s)"
+    return constant, paper_safe, cap, value
 
 
 def strategy_row(s: Strategy, verdict: Verdict, kind: str, names: list[str]) -> dict:

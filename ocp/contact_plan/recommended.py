@@ -39,11 +39,13 @@ from ocp.contact_plan.robustness import (
 from ocp.contact_plan.safety import Verdict
 from ocp.contact_plan.strategies import (
     Strategy,
+    cap_edge,
     largest_safe_cap,
     speed_capped,
     stop_and_cross_strategy,
     strategy,
 )
+from ocp.forked import Forked
 from ocp.problem.misalignments import SAMPLES, MisalignmentBox, deepest_case, signed
 from ocp.problem.task import Task
 from ocp.rigid_plan.baseline import Baseline
@@ -125,14 +127,26 @@ def resample(task: InsertionTask, s: Strategy, servo_hz: float) -> Strategy:
                     s.approach_s, s.crossing_s)
 
 
+def paper_cap_search(task: InsertionTask, baseline: Baseline) -> Forked[float]:
+    """The search for the paper's strategy's largest safe cap on the fast simulator
+    (`strategies.cap_edge`), started in a forked process: one core's work, which the caller's
+    can run beside (`recommended_plan(..., cap_search=)`)."""
+    return Forked(cap_edge, task, baseline.min_curve, baseline.H,
+                  ContactStepper(task.model, task.cases, task.law, task.limits))
+
+
 def recommended_plan(task: InsertionTask, baseline: Baseline, servo_hz: float | None = None,
                      say: Callable[[str], None] = lambda s: None,
-                     reference: bool = True) -> Recommendation:
+                     reference: bool = True, cap_search: Forked[float] | None = None
+                     ) -> Recommendation:
     """The fastest insertion the rule verifies (module docstring); InfeasibleError if the
-    servo rate's samples break the rule. `reference`: each case's own optimum beside it."""
-    stepper = ContactStepper(task.model, task.cases, task.law, task.limits)
+    servo rate's samples break the rule. `reference`: each case's own optimum beside it;
+    `cap_search`: the cap's search started already (`paper_cap_search`)."""
     say("the paper's strategy made safe: the largest safe cap on the min-curve's speed")
-    paper_safe, cap = largest_safe_cap(task, baseline.min_curve, baseline.H, stepper=stepper)
+    edge = cap_search.result() if cap_search is not None else cap_edge(
+        task, baseline.min_curve, baseline.H,
+        ContactStepper(task.model, task.cases, task.law, task.limits))
+    paper_safe, cap = largest_safe_cap(task, baseline.min_curve, baseline.H, edge=edge)
     say(f"the contact-consistent optimum: {len(task.cases)} cases, SQP from the paper's "
         "strategy made safe and smooth shapes")
     optimum = contact_optimum(task, paper_safe, say=say, reference=reference)

@@ -136,44 +136,71 @@ def verified_edge(strategy: Callable[[float], Strategy], v: float,
                           f"contact down to {v * 1e3:.4g} mm/s")
 
 
-def largest_safe(strategy: Callable[[float], Strategy], task: InsertionTask, start: float,
-                 rtol: float, what: str, stepper=None) -> tuple[float, Strategy]:
-    """The edge of safety of a family of strategies indexed by a speed (`edge_of_safety`),
-    searched on the exact simulation's peaks, or on the `stepper`'s; either way the answer is
-    then stepped down until the safety rule finds it safe. Returns the speed and its
-    strategy."""
-    # the walk, Brent's method and the step to the safe side ask some speeds twice, and the
-    # answer's strategy is the one its last check made
-    made: dict[float, Strategy] = {}
+def stepper_edge(strategy: Callable[[float], Strategy], task: InsertionTask, start: float,
+                 rtol: float, what: str, stepper) -> float:
+    """The edge of safety of a family of strategies indexed by a speed (`edge_of_safety`) on
+    the compiled fixed-step simulator's peaks: one core's work, before any exact check."""
+    # the walk, Brent's method and the step to the safe side ask some speeds twice
     peaks: dict[float, float] = {}
+
+    def peak(v: float) -> float:
+        if v not in peaks:
+            peaks[v] = stepper_peak(stepper, task, strategy(v))
+        return peaks[v]
+
+    return edge_of_safety(peak, start, rtol, what)
+
+
+def largest_safe(strategy: Callable[[float], Strategy], task: InsertionTask, start: float,
+                 rtol: float, what: str, stepper=None, edge: float | None = None
+                 ) -> tuple[float, Strategy]:
+    """The edge of safety of a family of strategies indexed by a speed (`edge_of_safety`),
+    searched on the exact simulation's peaks, or on the `stepper`'s (`stepper_edge`), or
+    given (`edge`, found by `stepper_edge`, perhaps in another process); either way the answer
+    is then stepped down until the safety rule finds it safe. Returns the speed and its
+    strategy."""
+    # the answer's strategy is the one its last check made
+    made: dict[float, Strategy] = {}
 
     def make(v: float) -> Strategy:
         if v not in made:
             made[v] = strategy(v)
         return made[v]
 
-    def peak(v: float) -> float:
-        if v not in peaks:
-            s = make(v)
-            peaks[v] = stepper_peak(stepper, task, s) if stepper else \
-                float(verdict(task, s).peaks.max())
-        return peaks[v]
+    if edge is None and stepper is not None:
+        edge = stepper_edge(make, task, start, rtol, what, stepper)
+    elif edge is None:
+        peaks: dict[float, float] = {}
 
-    v = edge_of_safety(peak, start, rtol, what)
-    v = verified_edge(make, v, lambda s: verdict(task, s).safe, 1.0 - 2 * rtol)
+        def peak(v: float) -> float:
+            if v not in peaks:
+                peaks[v] = float(verdict(task, make(v)).peaks.max())
+            return peaks[v]
+
+        edge = edge_of_safety(peak, start, rtol, what)
+    v = verified_edge(make, edge, lambda s: verdict(task, s).safe, 1.0 - 2 * rtol)
     return v, make(v)
 
 
+def constant_speeds(task: InsertionTask) -> Callable[[float], Strategy]:
+    """The family of constant-speed insertions, indexed by their speed."""
+    return lambda v: constant_speed_strategy(task, v)
+
+
 def largest_safe_speed(task: InsertionTask, start: float = 1e-4, rtol: float = 1e-2,
-                       stepper=None) -> Strategy:
+                       stepper=None, edge: float | None = None) -> Strategy:
     """The constant-speed insertion at the largest speed below which every speed keeps every
     case's contact load within the allowable: speeds ×1.5 from `start` until one is unsafe,
     then Brent's method on the bracket, then stepped down until the rule finds it safe. With
-    a `stepper` (`models.contact_stepper.ContactStepper`) the search runs on it."""
-    def make(v: float) -> Strategy:
-        return constant_speed_strategy(task, v)
+    a `stepper` (`models.contact_stepper.ContactStepper`) the search runs on it; `edge`: its
+    answer found already (`stepper_edge` on `constant_speeds`)."""
+    return largest_safe(constant_speeds(task), task, start, rtol, "at constant speed", stepper,
+                        edge)[1]
 
-    return largest_safe(make, task, start, rtol, "at constant speed", stepper)[1]
+
+def speed_edge(task: InsertionTask, stepper, start: float = 1e-4, rtol: float = 1e-2) -> float:
+    """`largest_safe_speed`'s search on the stepper alone: its `edge`."""
+    return stepper_edge(constant_speeds(task), task, start, rtol, "at constant speed", stepper)
 
 
 def speed_capped(profile: SampledProfile, v_cap: float, a_max: float, H: float,
@@ -192,15 +219,32 @@ def speed_capped(profile: SampledProfile, v_cap: float, a_max: float, H: float,
                           np.minimum(z[:k + 1], H), float(t[k]), profile.loads)
 
 
+def capped_speeds(task: InsertionTask, profile: SampledProfile, H: float
+                  ) -> Callable[[float], Strategy]:
+    """The paper's strategy with its crossing profile's speed capped, indexed by the cap:
+    full-speed approach, stop at first contact, the capped profile from rest."""
+    return lambda v: stop_and_cross_strategy(task, speed_capped(profile, v, task.a_max, H))
+
+
+def _capped_what(profile: SampledProfile) -> str:
+    return f"with {profile.name} capped"
+
+
 def largest_safe_cap(task: InsertionTask, profile: SampledProfile, H: float,
-                     start: float = 1e-4, rtol: float = 1e-2, stepper=None
-                     ) -> tuple[Strategy, float]:
+                     start: float = 1e-4, rtol: float = 1e-2, stepper=None,
+                     edge: float | None = None) -> tuple[Strategy, float]:
     """The paper's strategy made safe under the compliant contact: full-speed approach,
     stop at first contact, and the crossing profile with its speed capped at the largest
     value (×1.5 steps from `start`, then Brent's method) below which every case stays within
-    its allowable load; and that cap, m/s. `stepper`: as for `largest_safe_speed`."""
-    def make(v: float) -> Strategy:
-        return stop_and_cross_strategy(task, speed_capped(profile, v, task.a_max, H))
-
-    v, s = largest_safe(make, task, start, rtol, f"with {profile.name} capped", stepper)
+    its allowable load; and that cap, m/s. `stepper`, `edge`: as for `largest_safe_speed`
+    (`stepper_edge` on `capped_speeds`)."""
+    v, s = largest_safe(capped_speeds(task, profile, H), task, start, rtol,
+                        _capped_what(profile), stepper, edge)
     return s, v
+
+
+def cap_edge(task: InsertionTask, profile: SampledProfile, H: float, stepper,
+             start: float = 1e-4, rtol: float = 1e-2) -> float:
+    """`largest_safe_cap`'s search on the stepper alone: its `edge`."""
+    return stepper_edge(capped_speeds(task, profile, H), task, start, rtol, _capped_what(profile),
+                        stepper)
