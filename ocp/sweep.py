@@ -512,10 +512,13 @@ def sweep_client(scheduler: str | None = None, workers: int | None = None) -> It
     # the system and memory monitors 2 and 10 times: each wake takes the GIL from the solve);
     # and glibc's own heap management (the nanny's MALLOC_TRIM_THRESHOLD_ fixes the heap's
     # thresholds: every larger array is mapped afresh, 60 times the page faults and twice
-    # the system time of a point, about 10 % of it)
+    # the system time of a point, about 10 % of it); the workers forked from a fork server
+    # (started once, single-threaded, Dask and numpy imported) rather than each spawned
+    # afresh: 0.5-1 s less a sweep, most of it in stopping the workers, the same rows
     with dask.config.set({"distributed.scheduler.allowed-failures": RETRIES,
                           "distributed.worker.profile.enabled": False,
                           "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+                          "distributed.worker.multiprocessing-method": "forkserver",
                           **QUIET_WORKERS}), \
             _unset("MALLOC_TRIM_THRESHOLD_"), _main_script_not_rerun(), \
             LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
@@ -553,21 +556,23 @@ def _unset(name: str) -> Iterator[None]:
 
 @contextlib.contextmanager
 def _main_script_not_rerun() -> Iterator[None]:
-    """Worker processes are spawned, and a spawned process runs the parent's main script
-    again unless the script guards its top level; the notebooks, run as scripts, do not.
-    While the local cluster lives (its nanny may restart a worker), the main module is named
-    by a spec of its own name, which `multiprocessing` skips: the workers import only the
-    project's modules, which is all the tasks need."""
+    """Worker processes are forked from a fork server or spawned, and either way the child
+    imports the parent's main module again: a script runs again unless it guards its top
+    level (the notebooks, run as scripts, do not), and the module of `python -m` is imported
+    with all it imports (a second each for `studies.benchmark`). While the local cluster
+    lives (its nanny may restart a worker), the main module is named by a spec of its own
+    name, which `multiprocessing` skips: the workers import only the modules of the tasks
+    they run."""
     main = sys.modules.get("__main__")
-    if main is None or getattr(main, "__spec__", None) is not None or not hasattr(main,
-                                                                                  "__file__"):
+    if main is None:
         yield
         return
+    kept = getattr(main, "__spec__", None)
     main.__spec__ = importlib.machinery.ModuleSpec("__main__", None)
     try:
         yield
     finally:
-        main.__spec__ = None
+        main.__spec__ = kept
 
 
 _KEPT: dict[int, tuple[contextlib.ExitStack, Client]] = {}
