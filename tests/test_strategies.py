@@ -10,6 +10,7 @@ from scipy.integrate import solve_ivp
 
 from models.contact_stepper import ContactStepper
 from models.errors import InfeasibleError
+from ocp.contact_plan.forked import Forked
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.moves import approach_time, in_hole_move
 from ocp.contact_plan.strategies import (
@@ -22,7 +23,6 @@ from ocp.contact_plan.strategies import (
     stop_and_cross_strategy,
     verdict,
 )
-from ocp.forked import Forked
 from ocp.problem.cases import build_cases
 from ocp.problem.task import load_task
 from ocp.rigid_plan.baseline import plan_baseline

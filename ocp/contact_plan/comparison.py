@@ -17,6 +17,7 @@ from typing import TypeVar
 from models.contact import ContactResponse
 from models.contact_stepper import ContactStepper
 from ocp.contact_plan.contact_optimum import contact_optimum
+from ocp.contact_plan.forked import Forked
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.safety import SETTLE_PERIODS, Verdict
 from ocp.contact_plan.strategies import (
@@ -27,7 +28,6 @@ from ocp.contact_plan.strategies import (
     speed_edge,
     stop_and_cross_strategy,
 )
-from ocp.forked import Forked
 from ocp.rigid_plan.baseline import Baseline
 from ocp.rigid_plan.min_time import MinTimeResult
 

@@ -27,6 +27,7 @@ import numpy as np
 from models.contact_stepper import ContactStepper
 from models.errors import InfeasibleError, InputError
 from ocp.contact_plan.contact_optimum import ContactOptimum, Run, contact_optimum
+from ocp.contact_plan.forked import Forked
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.moves import approach_profile, approach_time
 from ocp.contact_plan.robustness import (
@@ -45,7 +46,6 @@ from ocp.contact_plan.strategies import (
     stop_and_cross_strategy,
     strategy,
 )
-from ocp.forked import Forked
 from ocp.problem.misalignments import SAMPLES, MisalignmentBox, deepest_case, signed
 from ocp.problem.task import Task
 from ocp.rigid_plan.baseline import Baseline
