@@ -198,10 +198,16 @@ def write_cycle_outputs(out: Path, comparison: StrategyComparison,
     write_cycle_profiles(out / "cycle_profiles.csv", strategies)
     if not figures:
         return ["strategies.csv", "cycle_profiles.csv"]
-    plot_cycle_profiles(out / "fig_cycle_profiles.png", strategies)
-    plot_cycle_loads(out / "fig_cycle_loads.png", comparison.responses())
-    return ["strategies.csv", "cycle_profiles.csv", "fig_cycle_profiles.png",
-            "fig_cycle_loads.png"]
+    drawn = cycle_figures(comparison)
+    for plot, name, args, kwargs in drawn:
+        plot(out / name, *args, **kwargs)
+    return ["strategies.csv", "cycle_profiles.csv", *(name for _, name, _, _ in drawn)]
+
+
+def cycle_figures(comparison: StrategyComparison) -> list[Figure]:
+    """The cycle's two figures, to draw (here, or aside: `drawn_aside`)."""
+    return [(plot_cycle_profiles, "fig_cycle_profiles.png", (comparison.strategies,), {}),
+            (plot_cycle_loads, "fig_cycle_loads.png", (comparison.responses(),), {})]
 
 
 def print_cycle_table(section: dict) -> None:

@@ -50,7 +50,7 @@ from studies._cli import (
     staged_output,
     task_arguments,
 )
-from studies._reports import print_cycle_table, write_cycle_outputs
+from studies._reports import cycle_figures, drawn_aside, print_cycle_table, write_cycle_outputs
 
 
 def arguments(argv: list[str] | None) -> argparse.Namespace:
@@ -84,18 +84,22 @@ def main(argv: list[str] | None = None) -> int:
     comparison = compare_strategies(
         InsertionTask.of(model, task, cases), b,
         lambda: MinTimePlanner(model, cases, b.H, b.reference.crossing).plan(b, dt_export=dt),
-        say)
-    summary = {"H_m": float(b.H), "T_min_rigid_s": float(b.min_curve.crossing),
-               **comparison.summary, "task": task.raw, "robot": str(robot_path)}
-    if args.robust:   # the constant speed, the paper's made safe, the contact optimum
-        say("the misalignment box: 256 Sobol points and climbs per safe strategy")
-        summary["robustness"] = {s.name: search_contact(
-            ContactChecker(comparison.task, task, s), MisalignmentBox.of(task), s.name).summary()
-            for s in [comparison.strategies[k] for k in (0, 2, 4)]}
-    with staged_output(args.out) as out:
-        (out / "summary.yaml").write_text(yaml.safe_dump(summary, sort_keys=False,
-                                                         allow_unicode=True))
-        written = ["summary.yaml", *write_cycle_outputs(out, comparison)]
+        say, reference=False)
+    # the figures drawn while each case's own optimum is solved: its last cases leave a core
+    with drawn_aside(cycle_figures(comparison)) as figures_into:
+        comparison.add_references(say)
+        summary = {"H_m": float(b.H), "T_min_rigid_s": float(b.min_curve.crossing),
+                   **comparison.summary, "task": task.raw, "robot": str(robot_path)}
+        if args.robust:   # the constant speed, the paper's made safe, the contact optimum
+            say("the misalignment box: 256 Sobol points and climbs per safe strategy")
+            summary["robustness"] = {s.name: search_contact(
+                ContactChecker(comparison.task, task, s), MisalignmentBox.of(task),
+                s.name).summary() for s in [comparison.strategies[k] for k in (0, 2, 4)]}
+        with staged_output(args.out) as out:
+            (out / "summary.yaml").write_text(yaml.safe_dump(summary, sort_keys=False,
+                                                             allow_unicode=True))
+            written = ["summary.yaml", *write_cycle_outputs(out, comparison, figures=False),
+                       *figures_into(out)]
     if not args.quiet:
         print_cycle_table(comparison.summary)
         print(f"wrote {', '.join(written)} to {args.out} ({time.perf_counter() - start:.1f} s)")

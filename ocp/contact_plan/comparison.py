@@ -16,7 +16,7 @@ from typing import TypeVar
 
 from models.contact import ContactResponse
 from models.contact_stepper import ContactStepper
-from ocp.contact_plan.contact_optimum import contact_optimum
+from ocp.contact_plan.contact_optimum import ContactOptimum, contact_optimum
 from ocp.contact_plan.forked import Forked
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.safety import SETTLE_PERIODS, Verdict
@@ -42,16 +42,25 @@ class StrategyComparison:
     summary: dict
     strategies: list[Strategy]
     task: InsertionTask
+    optimum: ContactOptimum
 
     def responses(self) -> list[tuple[Strategy, list[ContactResponse]]]:
         return [(s, self.task.responses(s.t, s.z)) for s in self.strategies]
 
+    def add_references(self, say=lambda s: None) -> None:
+        """Each case's own optimum beside the contact optimum, for a comparison made without
+        (`compare_strategies(..., reference=False)`: so that other work can run beside it)."""
+        self.optimum.add_reference(self.task, say=say)
+        self.summary["contact_optimum"] = self.optimum.report()
+        self.summary["timing_s"]["contact_optimum_s"] = self.optimum.solve_s
+
 
 def compare_strategies(task: InsertionTask, b: Baseline, rigid: Callable[[], MinTimeResult],
-                       say=lambda s: None) -> StrategyComparison:
+                       say=lambda s: None, reference: bool = True) -> StrategyComparison:
     """The five strategies of the module docstring, each judged by the safety rule. `rigid`
     gives the rigid optimum: it is called (solved, say) while the two heuristics' searches
-    run in forked processes."""
+    run in forked processes. `reference`: each case's own optimum beside the contact
+    optimum (else `StrategyComparison.add_references` later)."""
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
     stepper = ContactStepper(task.model, task.cases, task.law, task.limits)
@@ -68,7 +77,7 @@ def compare_strategies(task: InsertionTask, b: Baseline, rigid: Callable[[], Min
     unsafe.name = "rigid optimum (min-time NLP)"
     say(f"contact-consistent optimum: {len(task.cases)} cases in the loop, from the paper's "
         "made safe")
-    optimum = contact_optimum(task, paper_safe, [constant], say=say)
+    optimum = contact_optimum(task, paper_safe, [constant], say=say, reference=reference)
     timing["contact_optimum_s"] = optimum.solve_s
 
     say("verification: every strategy through the exact contact, every case, the safety rule")
@@ -107,7 +116,7 @@ def compare_strategies(task: InsertionTask, b: Baseline, rigid: Callable[[], Min
         "saving_vs_best_safe_heuristic": float(1.0 - rows[4]["cycle_s"] / best_heuristic),
         "timing_s": timing,
     }
-    return StrategyComparison(summary, [s for s, _ in strategies], task)
+    return StrategyComparison(summary, [s for s, _ in strategies], task, optimum)
 
 
 def safe_heuristics(task: InsertionTask, b: Baseline, stepper: ContactStepper,

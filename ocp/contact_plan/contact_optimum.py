@@ -66,6 +66,16 @@ class ContactOptimum:
     runs: list[Run]
     solve_s: float
     reference: dict = field(default_factory=dict)   # per case alone
+    ocp: ContactOCP | None = field(default=None, repr=False)   # the last stage's NLP
+    best: Run | None = field(default=None, repr=False)
+
+    def add_reference(self, task: InsertionTask, workers: int = os.cpu_count() or 1,
+                      say: Callable[[str], None] = lambda s: None) -> None:
+        """Each case's own optimum beside the answer (`case_references`), its time added to
+        `solve_s`."""
+        began = time.perf_counter()
+        self.reference = case_references(task, self.ocp, self.best, workers, say)
+        self.solve_s += time.perf_counter() - began
 
     @property
     def spread(self) -> float:
@@ -171,10 +181,10 @@ def contact_optimum(task: InsertionTask, start: Strategy, others: list[Strategy]
                             for r in runs)
         raise InfeasibleError(f"contact optimum: no start's answer is verified safe ({reasons})")
     best = min(safe, key=lambda r: r.strategy.cycle_s)
-    result = ContactOptimum(best.strategy, best.verdict, runs, time.perf_counter() - began)
+    result = ContactOptimum(best.strategy, best.verdict, runs, time.perf_counter() - began,
+                            ocp=ocp, best=best)
     if reference:
-        result.reference = case_references(task, ocp, best, workers, say)
-    result.solve_s = time.perf_counter() - began
+        result.add_reference(task, workers, say)
     return result
 
 
