@@ -118,14 +118,18 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
-def solve(model: ScaraModel, task: Task, cases: list[Case], N: int, linear: bool,
-          dt_export: float, say: Progress
-          ) -> tuple[Baseline, MinTimeResult, dict[str, Verification]]:
-    """Baseline, optimum and the verification of every profile reported."""
+def baseline_of(model: ScaraModel, task: Task, cases: list[Case], dt_export: float,
+                say: Progress) -> Baseline:
+    """The paper's baseline: step responses, min-curve, constant speed."""
     limits = (model.robot.v_max, model.robot.a_max) if task.z_axis_limits else (np.inf, np.inf)
     say(f"baseline: step responses of {len(cases)} cases at chamfer "
         f"{np.degrees(task.chamfer):g} deg" + (", z-axis limits on" if task.z_axis_limits else ""))
-    baseline = plan_baseline(model, cases, dt_export=dt_export, v_max=limits[0], a_max=limits[1])
+    return plan_baseline(model, cases, dt_export=dt_export, v_max=limits[0], a_max=limits[1])
+
+
+def solve(model: ScaraModel, cases: list[Case], baseline: Baseline, N: int, linear: bool,
+          dt_export: float, say: Progress) -> tuple[MinTimeResult, dict[str, Verification]]:
+    """The optimum from the baseline and the verification of every profile reported."""
     result = None
     robot_kind = "linearised" if linear else "nonlinear"
     if relaxation_applies(baseline):
@@ -146,7 +150,7 @@ def solve(model: ScaraModel, task: Task, cases: list[Case], N: int, linear: bool
     profiles = reported_profiles(baseline, result)
     cache: dict = {}
     checks = {p.name: verify(model, cases, p, cache=cache) for p in profiles}
-    return baseline, result, checks
+    return result, checks
 
 
 def reported_profiles(b: Baseline, r: MinTimeResult) -> list[SampledProfile]:
@@ -341,24 +345,28 @@ def main(argv: list[str] | None = None) -> int:
     cases = build_cases(task)
     if not (args.cases_only or args.no_contact or args.no_recommended):
         check_box_depth(task, cases)
-    b, r, checks = solve(model, task, cases, args.N, args.dynamics == "linearised",
-                         args.dt_us / 1e6, say)
-    profiles = reported_profiles(b, r)
-    figures = [] if args.no_figures else [
-        (plot_allowable, "fig_allowable_profiles.png", (b, {p.name: p.on(b.t) for p in profiles}),
-         {"title": "Allowable insertion of every case and the profiles"}),
-        (plot_loads, "fig_optimal_loads.png", (cases, r.profile), {})]
-    # drawn while the contact simulations run; they enter the output last
-    with drawn_aside(figures) as figures_into, cap_search(args, model, task, cases, b) as cap:
-        contact = {} if args.no_contact else validate(model, task, cases, profiles, say)
-        recommended, robustness, steps, cycle = plans_in_contact(args, model, task, cases, b, r,
-                                                                 say, cap)
-        with staged_output(args.out) as out:
-            data = summary(task, robot_path, cases, b, r, checks, contact, args.N,
-                           args.dynamics)
-            files = write_outputs(out, args, data, cases, profiles, r, recommended, robustness,
-                                  steps, cycle)
-            files += figures_into(out)
+    b = baseline_of(model, task, cases, args.dt_us / 1e6, say)
+    # the recommended plan's first search (one core) runs beside the rigid plan and the
+    # validation; the figures are drawn while the contact simulations run and enter last
+    with cap_search(args, model, task, cases, b) as cap:
+        r, checks = solve(model, cases, b, args.N, args.dynamics == "linearised",
+                          args.dt_us / 1e6, say)
+        profiles = reported_profiles(b, r)
+        figures = [] if args.no_figures else [
+            (plot_allowable, "fig_allowable_profiles.png",
+             (b, {p.name: p.on(b.t) for p in profiles}),
+             {"title": "Allowable insertion of every case and the profiles"}),
+            (plot_loads, "fig_optimal_loads.png", (cases, r.profile), {})]
+        with drawn_aside(figures) as figures_into:
+            contact = {} if args.no_contact else validate(model, task, cases, profiles, say)
+            recommended, robustness, steps, cycle = plans_in_contact(args, model, task, cases,
+                                                                     b, r, say, cap)
+            with staged_output(args.out) as out:
+                data = summary(task, robot_path, cases, b, r, checks, contact, args.N,
+                               args.dynamics)
+                files = write_outputs(out, args, data, cases, profiles, r, recommended,
+                                      robustness, steps, cycle)
+                files += figures_into(out)
     if not args.quiet:
         if cycle is not None:
             print_cycle_table(cycle.summary)
