@@ -57,6 +57,11 @@ from studies._reports import plot_histogram, plot_map, write_samples
 PLANS = ("paper-safe", "constant", "contact-optimum")
 
 
+# The paper's strategy made safe reaches a plan the search finds safe over the default box
+# after eight plans (seven points added); the contact optimum had not after four.
+EXCHANGE_ROUNDS, EXCHANGE_ROUNDS_OPTIMUM = 8, 3
+
+
 def arguments(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m studies.robustness", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -71,13 +76,19 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
                         help="local climbs from the worst samples")
     parser.add_argument("--rigid-rounds", type=int, default=4,
                         help="plans of the rigid exchange at most (0: none)")
-    parser.add_argument("--exchange-rounds", type=int, default=3,
-                        help="plans of the contact exchange at most (0: none)")
+    parser.add_argument("--exchange-rounds", type=int, default=None,
+                        help="plans of the contact exchange at most (0: none; default "
+                             f"{EXCHANGE_ROUNDS} for the heuristics, whose rounds take seconds, "
+                             f"{EXCHANGE_ROUNDS_OPTIMUM} for the contact optimum, minutes a "
+                             "round)")
     parser.add_argument("--add", type=int, default=1,
                         help="points over the allowable added as cases per exchange round "
                              "(default 1: the worst; more cover several exposed regions)")
     parser.add_argument("--no-figures", action="store_true")
     args = parser.parse_args(argv)
+    if args.exchange_rounds is None:
+        args.exchange_rounds = (EXCHANGE_ROUNDS_OPTIMUM if args.plan == "contact-optimum"
+                                else EXCHANGE_ROUNDS)
     if not 1 <= args.add <= 26:
         raise InputError(f"--add: must be between 1 and 26, got {args.add}")
     for name in ("samples", "starts", "rigid_rounds", "exchange_rounds"):
