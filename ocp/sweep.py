@@ -520,7 +520,7 @@ def sweep_client(scheduler: str | None = None, workers: int | None = None) -> It
                           "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
                           "distributed.worker.multiprocessing-method": "forkserver",
                           **QUIET_WORKERS}), \
-            _unset("MALLOC_TRIM_THRESHOLD_"), _main_script_not_rerun(), \
+            _unset("MALLOC_TRIM_THRESHOLD_"), _main_module_not_reimported(), \
             LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                          dashboard_address=":0", silence_logs=logging.ERROR) as cluster, \
             Client(cluster, set_as_default=False) as client:
@@ -555,7 +555,7 @@ def _unset(name: str) -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def _main_script_not_rerun() -> Iterator[None]:
+def _main_module_not_reimported() -> Iterator[None]:
     """Worker processes are forked from a fork server or spawned, and either way the child
     imports the parent's main module again: a script runs again unless it guards its top
     level (the notebooks, run as scripts, do not), and the module of `python -m` is imported

@@ -62,6 +62,7 @@ from studies._reports import (
 )
 
 if TYPE_CHECKING:
+    from ocp.contact_plan.insertion import InsertionTask
     from ocp.contact_plan.validation import ContactValidation
 
 
@@ -162,14 +163,19 @@ def reported_profiles(b: Baseline, r: MinTimeResult) -> list[SampledProfile]:
     return profiles
 
 
-def validate(model: ScaraModel, task: Task, cases: list[Case], profiles: list[SampledProfile],
-             say: Progress) -> dict[str, ContactValidation]:
-    """Every reported profile under the compliant contact, judged by the safety rule."""
+def insertion_task(model: ScaraModel, task: Task, cases: list[Case]) -> InsertionTask:
+    """The task under the compliant contact, shared by the validation and the plans in it."""
     # imported here: the contact model is a second simulator that --no-contact never loads
     from ocp.contact_plan.insertion import InsertionTask
+
+    return InsertionTask.of(model, task, cases)
+
+
+def validate(insertion: InsertionTask, task: Task, profiles: list[SampledProfile],
+             say: Progress) -> dict[str, ContactValidation]:
+    """Every reported profile under the compliant contact, judged by the safety rule."""
     from ocp.contact_plan.validation import validate_in_contact
 
-    insertion = InsertionTask.of(model, task, cases)
     say(f"contact validation: every profile through the whole hole "
         f"(k_c = {insertion.law.stiffness:.3g} N/m, clearance {task.clearance * 1e6:g} µm), "
         "judged by the safety rule")
@@ -346,9 +352,10 @@ def main(argv: list[str] | None = None) -> int:
     if not (args.cases_only or args.no_contact or args.no_recommended):
         check_box_depth(task, cases)
     b = baseline_of(model, task, cases, args.dt_us / 1e6, say)
+    insertion = None if args.no_contact else insertion_task(model, task, cases)
     # the recommended plan's first search (one core) runs beside the rigid plan and the
     # validation; the figures are drawn while the contact simulations run and enter last
-    with cap_search(args, model, task, cases, b) as cap:
+    with cap_search(args, insertion, b) as cap:
         r, checks = solve(model, cases, b, args.N, args.dynamics == "linearised",
                           args.dt_us / 1e6, say)
         profiles = reported_profiles(b, r)
@@ -358,9 +365,9 @@ def main(argv: list[str] | None = None) -> int:
              {"title": "Allowable insertion of every case and the profiles"}),
             (plot_loads, "fig_optimal_loads.png", (cases, r.profile), {})]
         with drawn_aside(figures) as figures_into:
-            contact = {} if args.no_contact else validate(model, task, cases, profiles, say)
+            contact = {} if insertion is None else validate(insertion, task, profiles, say)
             recommended, robustness, steps, cycle = plans_in_contact(args, model, task, cases,
-                                                                     b, r, say, cap)
+                                                                     insertion, b, r, say, cap)
             with staged_output(args.out) as out:
                 data = summary(task, robot_path, cases, b, r, checks, contact, args.N,
                                args.dynamics)
@@ -387,30 +394,28 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def cap_search(args: argparse.Namespace, model: ScaraModel, task: Task, cases: list[Case],
-               b: Baseline) -> AbstractContextManager:
+def cap_search(args: argparse.Namespace, insertion: InsertionTask | None, b: Baseline
+               ) -> AbstractContextManager:
     """The recommended plan's first search, on one core, started in a forked process so that
-    the validation's simulations run beside it (`recommended.paper_cap_search`); None where
-    no plan is asked."""
-    if args.no_contact or args.no_recommended:
+    the rigid plan and the validation's simulations run beside it
+    (`recommended.paper_cap_search`); None where no plan is asked."""
+    if insertion is None or args.no_recommended:
         return nullcontext()
-    from ocp.contact_plan.insertion import InsertionTask
     from ocp.contact_plan.recommended import paper_cap_search
 
-    return paper_cap_search(InsertionTask.of(model, task, cases), b)
+    return paper_cap_search(insertion, b)
 
 
 def plans_in_contact(args: argparse.Namespace, model: ScaraModel, task: Task, cases: list[Case],
-                     b: Baseline, r: MinTimeResult, say: Progress, cap=None) -> tuple:
+                     insertion: InsertionTask | None, b: Baseline, r: MinTimeResult,
+                     say: Progress, cap=None) -> tuple:
     """What the options ask under the compliant contact beyond the validation: the recommended
     plan (`cap`: its first search, started by `cap_search`), its search over the misalignment
     box and the robust steps, and the cycle; each None where not asked."""
     recommended = robustness = steps = cycle = None
-    if not (args.no_contact or args.no_recommended):
-        from ocp.contact_plan.insertion import InsertionTask
+    if insertion is not None and not args.no_recommended:
         from ocp.contact_plan.recommended import recommended_plan
 
-        insertion = InsertionTask.of(model, task, cases)
         recommended = recommended_plan(insertion, b, args.servo_hz, say,
                                        reference=args.reference, cap_search=cap)
         if not args.cases_only:

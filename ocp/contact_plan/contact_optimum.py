@@ -67,14 +67,13 @@ class ContactOptimum:
     solve_s: float
     reference: dict = field(default_factory=dict)   # per case alone
     ocp: ContactOCP | None = field(default=None, repr=False)   # the last stage's NLP
-    best: Run | None = field(default=None, repr=False)
 
     def add_reference(self, task: InsertionTask, workers: int = os.cpu_count() or 1,
                       say: Callable[[str], None] = lambda s: None) -> None:
         """Each case's own optimum beside the answer (`case_references`), its time added to
         `solve_s`."""
         began = time.perf_counter()
-        self.reference = case_references(task, self.ocp, self.best, workers, say)
+        self.reference = case_references(task, self.ocp, self.strategy, workers, say)
         self.solve_s += time.perf_counter() - began
 
     @property
@@ -182,7 +181,7 @@ def contact_optimum(task: InsertionTask, start: Strategy, others: list[Strategy]
         raise InfeasibleError(f"contact optimum: no start's answer is verified safe ({reasons})")
     best = min(safe, key=lambda r: r.strategy.cycle_s)
     result = ContactOptimum(best.strategy, best.verdict, runs, time.perf_counter() - began,
-                            ocp=ocp, best=best)
+                            ocp=ocp)
     if reference:
         result.add_reference(task, workers, say)
     return result
@@ -217,11 +216,10 @@ def _solve_alone(item: tuple[int, np.ndarray]) -> dict:
             "solves_within_margin": len(found)}
 
 
-def case_references(task: InsertionTask, ocp: ContactOCP, best: Run, workers: int,
+def case_references(task: InsertionTask, ocp: ContactOCP, s: Strategy, workers: int,
                     say: Callable[[str], None]) -> dict:
-    """Each case's own optimum from the answer's profile, their largest, and the ratio of the
-    answer's cycle to it (module docstring)."""
-    s = best.strategy
+    """Each case's own optimum from the answer `s`'s profile, their largest, and the ratio of
+    the answer's cycle to it (module docstring)."""
     T = s.crossing_s
     keep = s.t <= T
     _WORKER.update(task=task, T_max=ocp.T_max,

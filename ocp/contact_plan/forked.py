@@ -49,9 +49,11 @@ class Forked(Generic[R]):
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self._outcome is None and self._process.is_alive():
-            self._process.terminate()
+        if self._outcome is None:
+            if self._process.is_alive():
+                self._process.terminate()
             self._process.join()
+            self._receive.close()
 
 
 def _run(send, function: Callable, args: tuple) -> None:

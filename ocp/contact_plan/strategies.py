@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 from scipy.optimize import brentq
@@ -140,15 +141,9 @@ def stepper_edge(strategy: Callable[[float], Strategy], task: InsertionTask, sta
                  rtol: float, what: str, stepper) -> float:
     """The edge of safety of a family of strategies indexed by a speed (`edge_of_safety`) on
     the compiled fixed-step simulator's peaks: one core's work, before any exact check."""
-    # the walk, Brent's method and the step to the safe side ask some speeds twice
-    peaks: dict[float, float] = {}
-
-    def peak(v: float) -> float:
-        if v not in peaks:
-            peaks[v] = stepper_peak(stepper, task, strategy(v))
-        return peaks[v]
-
-    return edge_of_safety(peak, start, rtol, what)
+    # cached: the walk, Brent's method and the step to the safe side ask some speeds twice
+    return edge_of_safety(cache(lambda v: stepper_peak(stepper, task, strategy(v))), start,
+                          rtol, what)
 
 
 def largest_safe(strategy: Callable[[float], Strategy], task: InsertionTask, start: float,
@@ -159,25 +154,12 @@ def largest_safe(strategy: Callable[[float], Strategy], task: InsertionTask, sta
     given (`edge`, found by `stepper_edge`, perhaps in another process); either way the answer
     is then stepped down until the safety rule finds it safe. Returns the speed and its
     strategy."""
-    # the answer's strategy is the one its last check made
-    made: dict[float, Strategy] = {}
-
-    def make(v: float) -> Strategy:
-        if v not in made:
-            made[v] = strategy(v)
-        return made[v]
-
+    make = cache(strategy)      # the answer's strategy is the one its last check made
     if edge is None and stepper is not None:
         edge = stepper_edge(make, task, start, rtol, what, stepper)
     elif edge is None:
-        peaks: dict[float, float] = {}
-
-        def peak(v: float) -> float:
-            if v not in peaks:
-                peaks[v] = float(verdict(task, make(v)).peaks.max())
-            return peaks[v]
-
-        edge = edge_of_safety(peak, start, rtol, what)
+        edge = edge_of_safety(cache(lambda v: float(verdict(task, make(v)).peaks.max())),
+                              start, rtol, what)
     v = verified_edge(make, edge, lambda s: verdict(task, s).safe, 1.0 - 2 * rtol)
     return v, make(v)
 
