@@ -31,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -62,6 +63,9 @@ MARGIN = 0.01        # the optimiser plans within 1 − MARGIN of every allowabl
                      # (0.43 % of a peak, 0.11 % of a bound; MODEL.md §18)
 SCREEN = 0.5         # a load row enters the NLP once it reaches this
 SAMPLES = 2001       # samples of the profile handed out (linear in between)
+THREADS = min(2, os.cpu_count() or 1)   # the cases' shooting split over this many threads
+                     # (the compiled calls run without the GIL): a start whose partner is done
+                     # takes both cores
 # The NLP has a handful of variables and thousands of path constraints, neighbouring steps'
 # rows nearly parallel: an active-set SQP (CasADi's sqpmethod, each QP by qpOASES, whose
 # online active set copes with the nearly dependent rows where DAQP's QPs failed) keeps the
@@ -107,22 +111,51 @@ class Shooting(ca.Callback):
     x's of each are kept."""
 
     def __init__(self, task: InsertionTask, coefficients: int, steps: int, every: int,
-                 smooth: float, T_ref: float):
+                 smooth: float, T_ref: float, threads: int = THREADS):
         ca.Callback.__init__(self)
         self.T_ref, self.K = T_ref, coefficients
         n = len(task.cases)
-        self.direct = Direct(shooting(n, steps, coefficients, every))
-        self.values = Direct(shooting_values(n, steps, coefficients, every))
         gripper = task.model.robot.gripper_compliance
         P = np.column_stack([law_parameters(c, task.law, gripper, smooth) for c in task.cases])
-        self.args = [task.chamfer_end, P, robot_parameters(task.model),
-                     limit_parameters(task.limits)]
+        # each case's steps are its own: the cases in consecutive groups, each group one
+        # compiled call, give the same bits as one call of them all
+        groups = np.array_split(np.arange(n), max(1, min(threads, n)))
+        self.parts = [(Direct(shooting(len(g), steps, coefficients, every)),
+                       Direct(shooting_values(len(g), steps, coefficients, every)), P[:, g])
+                      for g in groups]
+        self.args = [robot_parameters(task.model), limit_parameters(task.limits)]
+        self.h = task.chamfer_end
         self.picked = len(range(0, steps, every))
         self.n_rows = ROWS * n * self.picked
         self.n_cases = n
         self._last: tuple[bytes, np.ndarray, np.ndarray] | None = None
         self._last_value: tuple[bytes, np.ndarray] | None = None
         self.construct("shooting", {})
+
+    def _across(self, which: int, c: np.ndarray, T: float) -> list[np.ndarray]:
+        """The compiled function `which` (0: with the sensitivities, 1: values) of every group
+        of cases, each in its own thread, their outputs joined case after case."""
+        out: list = [None] * len(self.parts)
+        failed: list[BaseException] = []
+
+        def run(k: int) -> None:
+            part = self.parts[k]
+            try:
+                out[k] = part[which](c, T, self.h, part[2], *self.args)
+            except BaseException as exc:  # noqa: BLE001 - raised again below
+                failed.append(exc)
+
+        threads = [threading.Thread(target=run, args=(k,)) for k in range(1, len(self.parts))]
+        for t in threads:
+            t.start()
+        run(0)
+        for t in threads:
+            t.join()
+        if failed:
+            raise failed[0]
+        # rows and their derivatives: the case is the slowest index; energy_x: (K + 1, cases)
+        return [np.hstack(parts) if j == 3 else np.vstack(parts)
+                for j, parts in enumerate(zip(*out))]
 
     def get_n_in(self) -> int:
         return 1
@@ -144,7 +177,7 @@ class Shooting(ca.Callback):
             return self._last[1]
         if self._last_value is None or self._last_value[0] != key:
             c = np.r_[0.0, x[:-1], 1.0]
-            rows, energy = self.values(c, x[-1] * self.T_ref, *self.args)
+            rows, energy = self._across(1, c, x[-1] * self.T_ref)
             self._last_value = (key, np.r_[rows.ravel(order="F"), energy.ravel()])
         return self._last_value[1]
 
@@ -153,7 +186,7 @@ class Shooting(ca.Callback):
         x = np.asarray(x, float).ravel()
         if self._last is None or self._last[0] != x.tobytes():
             c = np.r_[0.0, x[:-1], 1.0]
-            rows, rows_x, energy, energy_x = self.direct(c, x[-1] * self.T_ref, *self.args)
+            rows, rows_x, energy, energy_x = self._across(0, c, x[-1] * self.T_ref)
             K = self.K
             n, cases = K + 1, self.n_cases
             # rows_x per step ordered (row, direction, case): to (row, case, step) by direction
