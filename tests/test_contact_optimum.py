@@ -110,6 +110,25 @@ def test_trial_points_values_are_the_shooting_functions_bits(model, task):
         assert np.array_equal(energy.ravel(), energy_alone.ravel())
 
 
+def test_the_cases_shooting_split_over_threads_gives_the_bits_of_one_call(model, task):
+    """The cases in groups, each group's compiled call in its own thread, give the rows, the
+    energies and their Jacobian of one call of every case, to the bit: the solver's path does
+    not depend on how many threads share the cases."""
+    from ocp.contact_plan.contact_ocp import Shooting
+
+    cases = [c for c in build_cases(task) if c.name in "adh"]
+    insertion = InsertionTask.of(model, task, cases)
+    one, split = (Shooting(insertion, 4, 300, 1, 2e-8, 0.01, threads=n) for n in (1, 2))
+    assert [len(p[2].T) for p in split.parts] == [2, 1]
+    for x in (np.array([0.3, 0.7, 2.0]), np.array([0.05, 0.9, 1.1])):
+        value, J = one.evaluate(x)
+        assert value[:one.n_rows].max() > 0.5          # the cases pressed
+        np.testing.assert_array_equal(split.value(x), value)
+        split_value, split_J = split.evaluate(x)
+        np.testing.assert_array_equal(split_value, value)
+        np.testing.assert_array_equal(split_J, J)
+
+
 def test_unbinding_loads_give_the_z_axis_own_fastest_move(model, robot):
     """Limits no load reaches: the NLP's cycle is the z axis's own fastest move from rest at
     the start height to rest at the final depth (accelerate, cruise, brake: closed form),

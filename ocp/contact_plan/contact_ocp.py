@@ -153,9 +153,11 @@ class Shooting(ca.Callback):
             t.join()
         if failed:
             raise failed[0]
-        # rows and their derivatives: the case is the slowest index; energy_x: (K + 1, cases)
-        return [np.hstack(parts) if j == 3 else np.vstack(parts)
-                for j, parts in enumerate(zip(*out))]
+        # joined along each output's case axis: the rows' and their derivatives' slowest
+        # index; the energies (cases, 1) with the sensitivities, (1, cases) without; energy_x
+        # (K + 1, cases)
+        axes = (0, 0, 0, 1) if which == 0 else (0, 1)
+        return [np.concatenate(parts, axis=a) for parts, a in zip(zip(*out), axes)]
 
     def get_n_in(self) -> int:
         return 1
