@@ -28,8 +28,7 @@ from models.peg_hole import MisalignedPeg
 from models.scara import ScaraModel
 from models.simulation import state_scale
 
-STEPS = 500      # per run of the compiled loop: a profile takes whole runs, so short ones keep
-                 # its step near DT_MAX (runs of 3000 stepped a 43 ms crossing 6000 times)
+STEPS = 3000     # per run of the compiled loop (longer runs take CasADi long to build)
 DT_MAX = 1.2e-5  # s: the search stepper's longest step (1/120 of the wrist mode's period)
 ROWS = 6         # load rows per case and step
 N_ROBOT = 54     # numbers of the linearised robot (`robot_parameters`)
