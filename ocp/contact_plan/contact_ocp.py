@@ -31,9 +31,9 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
-import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -135,24 +135,14 @@ class Shooting(ca.Callback):
     def _across(self, which: int, c: np.ndarray, T: float) -> list[np.ndarray]:
         """The compiled function `which` (0: with the sensitivities, 1: values) of every group
         of cases, each in its own thread, their outputs joined case after case."""
-        out: list = [None] * len(self.parts)
-        failed: list[BaseException] = []
+        def run(part: tuple) -> list[np.ndarray]:
+            return part[which](c, T, self.h, part[2], *self.args)
 
-        def run(k: int) -> None:
-            part = self.parts[k]
-            try:
-                out[k] = part[which](c, T, self.h, part[2], *self.args)
-            except BaseException as exc:  # noqa: BLE001 - raised again below
-                failed.append(exc)
-
-        threads = [threading.Thread(target=run, args=(k,)) for k in range(1, len(self.parts))]
-        for t in threads:
-            t.start()
-        run(0)
-        for t in threads:
-            t.join()
-        if failed:
-            raise failed[0]
+        if len(self.parts) == 1:
+            out = [run(self.parts[0])]
+        else:     # a pool per call: the Shooting is used in forked processes
+            with ThreadPoolExecutor(len(self.parts)) as pool:
+                out = list(pool.map(run, self.parts))
         # joined along each output's case axis: the rows' and their derivatives' slowest
         # index; the energies (cases, 1) with the sensitivities, (1, cases) without; energy_x
         # (K + 1, cases)
