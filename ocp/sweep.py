@@ -35,7 +35,6 @@ import atexit
 import concurrent.futures
 import contextlib
 import functools
-import importlib.machinery
 import itertools
 import logging
 import os
@@ -60,6 +59,7 @@ from models.errors import InfeasibleError, InputError
 from models.kinematics import hand_position, joint_angles
 from models.robot import DEFAULT_ROBOT, RobotParameters, load_robot
 from models.scara import ScaraModel
+from ocp.fork_server import main_module_not_reimported, start_fork_server
 from ocp.problem.cases import build_cases
 from ocp.problem.task import Task, load_task
 from ocp.rigid_plan.baseline import Baseline, plan_baseline
@@ -515,12 +515,13 @@ def sweep_client(scheduler: str | None = None, workers: int | None = None) -> It
     # the system time of a point, about 10 % of it); the workers forked from a fork server
     # (started once, single-threaded, Dask and numpy imported) rather than each spawned
     # afresh: 0.5-1 s less a sweep, most of it in stopping the workers, the same rows
+    start_fork_server([__name__])    # if not started yet: the workers import this module once
     with dask.config.set({"distributed.scheduler.allowed-failures": RETRIES,
                           "distributed.worker.profile.enabled": False,
                           "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
                           "distributed.worker.multiprocessing-method": "forkserver",
                           **QUIET_WORKERS}), \
-            _unset("MALLOC_TRIM_THRESHOLD_"), _main_module_not_reimported(), \
+            _unset("MALLOC_TRIM_THRESHOLD_"), main_module_not_reimported(), \
             LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                          dashboard_address=":0", silence_logs=logging.ERROR) as cluster, \
             Client(cluster, set_as_default=False) as client:
@@ -552,27 +553,6 @@ def _unset(name: str) -> Iterator[None]:
     finally:
         if kept is not None:
             os.environ[name] = kept
-
-
-@contextlib.contextmanager
-def _main_module_not_reimported() -> Iterator[None]:
-    """Worker processes are forked from a fork server or spawned, and either way the child
-    imports the parent's main module again: a script runs again unless it guards its top
-    level (the notebooks, run as scripts, do not), and the module of `python -m` is imported
-    with all it imports (a second each for `studies.benchmark`). While the local cluster
-    lives (its nanny may restart a worker), the main module is named by a spec of its own
-    name, which `multiprocessing` skips: the workers import only the modules of the tasks
-    they run."""
-    main = sys.modules.get("__main__")
-    if main is None:
-        yield
-        return
-    kept = getattr(main, "__spec__", None)
-    main.__spec__ = importlib.machinery.ModuleSpec("__main__", None)
-    try:
-        yield
-    finally:
-        main.__spec__ = kept
 
 
 _KEPT: dict[int, tuple[contextlib.ExitStack, Client]] = {}

@@ -20,7 +20,8 @@ paper by 12 %, and (0.05, 0.26) m, where the baseline is optimal):
 
 With --sweep: a chamfer × friction sweep (10 × 10 points by default) through the sweep
 engine, with one worker and with one per core, cold and warm-started from a neighbour:
-points per second, the median time per point, IPOPT's median solve time and iterations.
+points per second, the median time per point, IPOPT's median solve time and iterations,
+and the sweep command itself in a fresh process.
 With --robustness: 256 points of the misalignment box through the contact for the paper's
 strategy made safe, with and without the compile, and the rigid claim's search.
 A benchmark, not a test: it prints, it does not assert.
@@ -29,6 +30,7 @@ A benchmark, not a test: it prints, it does not assert.
 from __future__ import annotations
 
 import argparse
+import csv
 import os
 import subprocess
 import sys
@@ -43,6 +45,7 @@ from models.robot import DEFAULT_ROBOT, load_robot
 from models.scara import ScaraModel
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.validation import validate_in_contact
+from ocp.fork_server import start_fork_server, wait_for_fork_server
 from ocp.problem.cases import build_cases
 from ocp.problem.task import load_task
 from ocp.rigid_plan.baseline import plan_baseline
@@ -169,8 +172,10 @@ def sweep_benchmark(points: int, repeats: int, say: Progress) -> int:
     replaced (the same stretches of the walk through the same per-process solver, so only
     the scheduling differs); medians over `repeats` sweeps (each is minutes, so 1 by
     default). Totals include starting and stopping the cluster or the pool, as the command
-    does. Then the scheduler's own cost per task, from many tiny tasks on the local cluster,
-    and what it means for a cluster of 100 workers."""
+    does; the last row is the command itself, `python -m studies.sweep` in a fresh process,
+    from its start to its files written (imports, cluster and tables included). Then the
+    scheduler's own cost per task, from many tiny tasks on the local cluster, and what it
+    means for a cluster of 100 workers."""
     from concurrent.futures import ProcessPoolExecutor
 
     from ocp.sweep import STRETCH, SweepSettings, solve_stretch, stretches, sweep_client
@@ -190,20 +195,43 @@ def sweep_benchmark(points: int, repeats: int, say: Progress) -> int:
         with sweep_client(workers=n) as client:    # started and stopped, as the command does
             return run_sweep(pts, progress=False, warm_start=warm, client=client)
 
+    def command_sweep(n: int, warm: bool) -> list[dict]:
+        with tempfile.TemporaryDirectory() as folder:
+            subprocess.run([sys.executable, "-m", "studies.sweep", "--quiet", "--out", folder,
+                            "--param", f"chamfer_deg=30:75:{side}", "--param",
+                            f"mu=0:0.45:{side}", "--workers", str(n)]
+                           + ([] if warm else ["--cold"]), check=True,
+                           cwd=Path(__file__).resolve().parent.parent)
+            with open(Path(folder) / "results.csv", newline="") as table:
+                return [{**row, "elapsed_s": float(row["elapsed_s"]),
+                         "solve_s": float(row["solve_s"] or "nan"),
+                         "iterations": float(row["iterations"] or "nan"),
+                         "nlp_built": row["nlp_built"] == "True"}
+                        for row in csv.DictReader(table)]
+
+    # the Dask workers are forked from a fork server that imports the engine once a process;
+    # the command starts it before its own imports (which take as long), so here it is
+    # started, and waited for, before anything is timed: the rows compare the engines
+    start = time.perf_counter()
+    start_fork_server(["ocp.sweep"])
+    wait_for_fork_server()
+    print(f"fork server of the Dask workers started in {time.perf_counter() - start:.2f} s "
+          "(once a process; the command starts it beside its own imports)")
     configs = [("pool", cores, True), ("dask", cores, True), ("dask", cores, False),
-               ("dask", 1, True)]
+               ("dask", 1, True), ("command", cores, True)]
+    engines = {"pool": pool_sweep, "dask": dask_sweep, "command": command_sweep}
     print(f"sweep of {len(pts)} points (chamfer 30-75 deg x mu 0-0.45), N = 100, "
           f"{cores}-core machine, stretches of {STRETCH} points; medians of {repeats} "
           f"sweep(s); the built NLP reused per worker; load average before "
           f"{os.getloadavg()[0]:.1f} (other work on the machine slows every row)")
-    print(f"{'engine':<6} {'workers':>7} {'warm start':>10} {'total s':>8} {'points/s':>9} "
+    print(f"{'engine':<7} {'workers':>7} {'warm start':>10} {'total s':>8} {'points/s':>9} "
           f"{'s/point':>8} {'solve s':>8} {'iter':>5} {'builds':>6} {'ok':>4} {'failed':>6}")
     runs: dict[tuple, list[tuple[float, list[dict]]]] = {c: [] for c in configs}
     for k in range(repeats):   # the configurations interleaved: a change of load hits all
         for engine, n, warm in configs:
             say(f"{engine} sweep with {n} worker(s), {'warm' if warm else 'cold'}, run {k + 1}")
             start = time.perf_counter()
-            rows = (pool_sweep if engine == "pool" else dask_sweep)(n, warm)
+            rows = engines[engine](n, warm)
             runs[(engine, n, warm)].append((time.perf_counter() - start, rows))
     per_point_s = {}
     for (engine, n, warm), done in runs.items():
@@ -212,7 +240,7 @@ def sweep_benchmark(points: int, repeats: int, say: Progress) -> int:
         solved = [r for _, rows in done for r in rows if r["status"] == "ok"]
         last = [r for r in done[-1][1] if r["status"] == "ok"]
         per_point_s[(engine, n, warm)] = float(np.median(per_point))
-        print(f"{engine:<6} {n:7d} {'yes' if warm else 'no':>10} {total:8.1f} "
+        print(f"{engine:<7} {n:7d} {'yes' if warm else 'no':>10} {total:8.1f} "
               f"{len(pts) / total:9.2f} {np.median(per_point):8.2f} "
               f"{np.median([r['solve_s'] for r in solved]):8.2f} "
               f"{np.median([r['iterations'] for r in solved]):5.0f} "

@@ -19,16 +19,22 @@ import math
 import time
 from pathlib import Path
 
-import matplotlib.pyplot as plt
-import numpy as np
-import yaml
+from ocp.fork_server import start_fork_server
 
-from models.errors import InputError
-from models.robot import DEFAULT_ROBOT, load_robot
-from ocp.placement import Placement, check_reachable, contact_check, find_placement
-from ocp.problem.task import load_task
-from ocp.sweep import SweepSettings, sweep_client
-from studies._cli import (
+if __name__ == "__main__":
+    # the local cluster's workers are forked from it: it imports the engine meanwhile
+    start_fork_server(["ocp.sweep"])
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import yaml  # noqa: E402
+
+from models.errors import InputError  # noqa: E402
+from models.robot import DEFAULT_ROBOT, load_robot  # noqa: E402
+from ocp.placement import Placement, check_reachable, contact_check, find_placement  # noqa: E402
+from ocp.problem.task import load_task  # noqa: E402
+from ocp.sweep import SweepSettings, sweep_client  # noqa: E402
+from studies._cli import (  # noqa: E402
     MAX_POINTS,
     MAX_WORKERS,
     Progress,

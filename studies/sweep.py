@@ -24,9 +24,15 @@ import math
 import time
 from pathlib import Path
 
-from models.errors import InputError
-from models.parameters import read_yaml
-from ocp.sweep import (
+from ocp.fork_server import start_fork_server
+
+if __name__ == "__main__":
+    # the local cluster's workers are forked from it: it imports the engine meanwhile
+    start_fork_server(["ocp.sweep"])
+
+from models.errors import InputError  # noqa: E402
+from models.parameters import read_yaml  # noqa: E402
+from ocp.sweep import (  # noqa: E402
     POINT_TIMEOUT_S,
     STRETCH,
     check_names,
@@ -37,7 +43,7 @@ from ocp.sweep import (
     sweep_client,
     walk_order,
 )
-from studies._cli import (
+from studies._cli import (  # noqa: E402
     MAX_INTERVALS,
     MAX_POINTS,
     MAX_WORKERS,
@@ -47,7 +53,7 @@ from studies._cli import (
     run,
     staged_output,
 )
-from studies._sweep_files import SweepFiles, point_key, text_digest
+from studies._sweep_files import SweepFiles, point_key, text_digest  # noqa: E402
 
 MAX_POINT_TIMEOUT_S = 86_400.0   # a day: a longer limit is no limit
 

@@ -215,6 +215,8 @@ def test_a_worker_killed_midway_is_retried_once_then_its_points_are_recorded(kil
     with sweep_client(workers=2) as client:
         # the workers keep glibc's adaptive heap (see `sweep_client`)
         assert set(client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").values()) == {None}
+        # forked from a fork server that imported the engine and CasADi, before any task
+        assert set(client.run(eval, "'casadi' in __import__('sys').modules").values()) == {True}
         result: dict = {}
         done = threading.Event()
 
