@@ -16,6 +16,9 @@ the exact simulation (`models.contact.simulate_contact`, CVODES, the nonlinear r
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from collections.abc import Callable
 from functools import cache
 
@@ -155,31 +158,96 @@ class ContactStepper:
         gripper = model.robot.gripper_compliance
         self.P = np.column_stack([law_parameters(c, law, gripper) for c in cases])
         self.r, self.lim = robot_parameters(model), limit_parameters(limits)
-        # called on numpy memory: converting its rows through a DM took a third of a run
-        self._run = Direct(stepper_run(len(cases), steps))
+        self._run = _direct_run(len(cases), steps)
 
-    def peaks(self, z: Callable[[np.ndarray], np.ndarray], end: float
+    def peaks(self, z: Callable[[np.ndarray], np.ndarray], end: float, remember: bool = False
               ) -> tuple[np.ndarray, np.ndarray]:
         """z(t) for t in [0, end]; the robot at rest at t = 0. Returns per case the largest
-        load ratio and the energy at `end`, J."""
-        rows, energy = self.row_peaks(z, end)
+        load ratio and the energy at `end`, J. `remember`: see `row_peaks`."""
+        rows, energy = self.row_peaks(z, end, remember)
         return rows.max(axis=1), energy
 
-    def row_peaks(self, z: Callable[[np.ndarray], np.ndarray], end: float
-                  ) -> tuple[np.ndarray, np.ndarray]:
-        """As `peaks`, per case and load row (`row_names`): (cases, ROWS) and the energies."""
+    def row_peaks(self, z: Callable[[np.ndarray], np.ndarray], end: float,
+                  remember: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """As `peaks`, per case and load row (`row_names`): (cases, ROWS) and the energies.
+
+        A case is a column of its own in the compiled loop, so its numbers do not depend on
+        the other cases. With `remember`, a case simulated before (with `remember`) under
+        the same samples of z, robot and limits is taken from `CASE_MEMO`, to the bit (an
+        edge of safety searched again with one case more asks the same speeds again); up
+        to `PARTIAL_MOST` others are simulated on their own, more all together."""
         n = len(self.cases)
         runs = max(1, int(np.ceil(end / (self.steps * DT_MAX))))
         total = runs * self.steps
         dt = end / total
         zs = np.asarray(z(np.arange(total + 1) * dt), float)
+        if not remember:
+            return self._simulate(self._run, self.P, zs, dt, runs)
+        common = hashlib.blake2b(b"".join([zs.tobytes(), np.float64(dt).tobytes(),
+                                           self.r.tobytes(), self.lim.tobytes(),
+                                           np.int64(self.steps).tobytes()]),
+                                 digest_size=16).digest()
+        keys = [common + self.P[:, j].tobytes() for j in range(n)]
+        found = CASE_MEMO.get(keys)
+        missing = [j for j in range(n) if found[j] is None]
+        if missing:
+            columns = missing if len(missing) <= PARTIAL_MOST else list(range(n))
+            run = self._run if len(columns) == n else _direct_run(len(columns), self.steps)
+            peak, energy = self._simulate(run, self.P[:, columns], zs, dt, runs)
+            for i, j in enumerate(columns):
+                found[j] = (peak[i].copy(), float(energy[i]))
+            CASE_MEMO.put([keys[j] for j in columns], [found[j] for j in columns])
+        return (np.array([f[0] for f in found]).reshape(n, ROWS),
+                np.array([f[1] for f in found], float))
+
+    def _simulate(self, run: Direct, P: np.ndarray, zs: np.ndarray, dt: float, runs: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        n = P.shape[1]
         Z = np.vstack([zs[:-1], zs[1:]])
-        carry, peak, energy = pack(np.zeros((6, n)), dt, self.P, self.r, self.lim), None, None
+        carry, peak, energy = pack(np.zeros((6, n)), dt, P, self.r, self.lim), None, None
         for k in range(runs):
-            carry, rows, energy = self._run(carry, Z[:, k * self.steps:(k + 1) * self.steps])
+            carry, rows, energy = run(carry, Z[:, k * self.steps:(k + 1) * self.steps])
             run_peak = rows.reshape(ROWS, n, -1, order="F").max(axis=2)
             peak = run_peak if peak is None else np.maximum(peak, run_peak)
         return peak.T, energy.ravel()
+
+
+@cache
+def _direct_run(cases: int, steps: int) -> Direct:
+    # called on numpy memory: converting its rows through a DM took a third of a run
+    return Direct(stepper_run(cases, steps))
+
+
+class CaseMemo:
+    """The last `size` cases' stepper results (peak rows and energy), by a key of the z
+    samples, the robot, the limits and the case's contact numbers; safe across threads."""
+
+    def __init__(self, size: int):
+        self.size, self._kept, self._lock = size, OrderedDict(), threading.Lock()
+
+    def get(self, keys: list[bytes]) -> list[tuple[np.ndarray, float] | None]:
+        with self._lock:
+            found = [self._kept.get(k) for k in keys]
+            for k, f in zip(keys, found):
+                if f is not None:
+                    self._kept.move_to_end(k)
+            return found
+
+    def put(self, keys: list[bytes], values: list[tuple[np.ndarray, float]]) -> None:
+        with self._lock:
+            for k, v in zip(keys, values):
+                self._kept[k] = v
+                self._kept.move_to_end(k)
+            while len(self._kept) > self.size:
+                self._kept.popitem(last=False)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._kept.clear()
+
+
+PARTIAL_MOST = 4           # cases not remembered simulated on their own (a library per count)
+CASE_MEMO = CaseMemo(20_000)
 
 
 def clamped_basis(coefficients: int, points: np.ndarray, derivative: int = 0) -> np.ndarray:

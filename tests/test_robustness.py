@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models.contact_stepper import ContactStepper
+from models.contact_stepper import CASE_MEMO, ContactStepper
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.recommended import Recommendation, robust_plan, slowed, whole_motion
 from ocp.contact_plan.robustness import (
@@ -164,6 +164,27 @@ def test_stacked_peaks_of_the_eight_cases_are_their_own(model, task, cases, inse
     for v, k in zip(verdict.cases, (0, 7)):
         assert stacked.peak[k] == pytest.approx(v.peak_ratio, rel=0.01)
         assert stacked.bound[k] == pytest.approx(v.bound.ratio, rel=0.01)
+
+
+def test_a_remembered_case_is_the_case_simulated_with_the_others(model, task, cases,
+                                                                 insertion, fast):
+    """What the stepper's memo relies on: each case is a column of its own. The eight cases
+    and a point of the box simulated in one run give, to the bit, the eight remembered from a
+    run of their own with the point simulated alone; asked again, all from memory, the same."""
+    point = case_for(task, -40e-6, 30e-6, 1e-4, name="p")
+    nine = ContactStepper(model, [*cases, point], insertion.law, insertion.limits)
+
+    def z(t):
+        return np.interp(t, fast.t, fast.z)
+
+    rows, energy = nine.row_peaks(z, fast.crossing_s)
+    CASE_MEMO.clear()
+    ContactStepper(model, cases, insertion.law, insertion.limits).row_peaks(
+        z, fast.crossing_s, remember=True)
+    for _ in range(2):   # the point alone, then nothing simulated
+        again = nine.row_peaks(z, fast.crossing_s, remember=True)
+        assert np.array_equal(again[0], rows) and np.array_equal(again[1], energy)
+    assert rows[:8].max() > 0.1 and rows[8].max() > 0.1    # loaded, not zeros from memory
 
 
 def test_rigid_exchange_ends_with_a_plan_that_passes_at_the_points_it_added(model, task, cases):

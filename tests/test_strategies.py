@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from models.contact_stepper import ContactStepper
+from models.contact_stepper import CASE_MEMO, ContactStepper
 from models.errors import InfeasibleError
 from ocp.contact_plan.forked import Forked
 from ocp.contact_plan.insertion import InsertionTask
@@ -124,6 +124,7 @@ def test_a_search_in_a_forked_process_is_the_search_here(model):
     with Forked(cap_edge, insertion, b.min_curve, b.H, stepper) as there:
         here = cap_edge(insertion, b.min_curve, b.H, stepper)
         assert there.result() == here
+    CASE_MEMO.clear()   # the whole search simulates its speeds again
     whole, v_whole = largest_safe_cap(insertion, b.min_curve, b.H, stepper=stepper)
     given, v_given = largest_safe_cap(insertion, b.min_curve, b.H, edge=here)
     assert v_given == v_whole

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, lru_cache
 
 import numpy as np
 from scipy.optimize import brentq
@@ -119,8 +119,10 @@ def edge_of_safety(peak: Callable[[float], float], start: float, rtol: float, wh
 def stepper_peak(stepper, task: InsertionTask, s: Strategy) -> float:
     """The safety rule's largest ratio by the compiled fixed-step simulator: the simulated
     load until every case is in the hole, and how far the energy then lies toward what the
-    walls allow (`SafetyRule.energy_ratio`)."""
-    peaks, energies = stepper.peaks(lambda t: np.interp(t, s.t, s.z), s.crossing_s)
+    walls allow (`SafetyRule.energy_ratio`). The cases' simulations are remembered (the
+    same speeds are asked again when a case is added)."""
+    peaks, energies = stepper.peaks(lambda t: np.interp(t, s.t, s.z), s.crossing_s,
+                                    remember=True)
     return float(max(peaks.max(), *(task.rule.energy_ratio(c, E)
                                     for c, E in zip(task.cases, energies))))
 
@@ -189,16 +191,35 @@ def speed_capped(profile: SampledProfile, v_cap: float, a_max: float, H: float,
                  samples: int = 1200) -> SampledProfile:
     """The largest insertion below the profile (held at H after it) whose speed stays within
     v_cap and acceleration within a_max (`insertion_below`), up to its crossing."""
-    T = 1.3 * max(profile.crossing, H / v_cap)
-    t = np.linspace(0.0, T, samples + 1)
-    cap = np.where(t <= profile.t[-1], profile.on(t), H)
-    found = insertion_below(t, cap, H, v_cap, a_max)
-    if found is None:
+    t = _capped_grid(profile.crossing, v_cap, H, samples)
+    z = _largest_below(np.asarray(profile.t, float).tobytes(),
+                       np.asarray(profile.z, float).tobytes(), profile.crossing, v_cap, a_max,
+                       H, samples)
+    if z is None:
         raise InfeasibleError(f"{profile.name}: no insertion below it within {v_cap:g} m/s")
-    z = found[0]
     k = int(np.flatnonzero(z >= H * (1.0 - 1e-12))[0])
     return SampledProfile(f"{profile.name} at most {v_cap * 1e3:.3g} mm/s", t[:k + 1],
                           np.minimum(z[:k + 1], H), float(t[k]), profile.loads)
+
+
+def _capped_grid(crossing: float, v_cap: float, H: float, samples: int) -> np.ndarray:
+    return np.linspace(0.0, 1.3 * max(crossing, H / v_cap), samples + 1)
+
+
+@lru_cache(maxsize=256)
+def _largest_below(t: bytes, z: bytes, crossing: float, v_cap: float, a_max: float, H: float,
+                   samples: int) -> np.ndarray | None:
+    """`speed_capped`'s LP on the profile's samples (as bytes, to be a key): the dearest part
+    of a capped strategy (60 ms), asked again for the same caps by each round of an exchange
+    (the edge's walk takes the same speeds every time). Read-only."""
+    t_profile, z_profile = np.frombuffer(t), np.frombuffer(z)
+    grid = _capped_grid(crossing, v_cap, H, samples)
+    cap = np.where(grid <= t_profile[-1], np.interp(grid, t_profile, z_profile), H)
+    found = insertion_below(grid, cap, H, v_cap, a_max)
+    if found is None:
+        return None
+    found[0].setflags(write=False)
+    return found[0]
 
 
 def capped_speeds(task: InsertionTask, profile: SampledProfile, H: float
