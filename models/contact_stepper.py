@@ -158,7 +158,7 @@ class ContactStepper:
         gripper = model.robot.gripper_compliance
         self.P = np.column_stack([law_parameters(c, law, gripper) for c in cases])
         self.r, self.lim = robot_parameters(model), limit_parameters(limits)
-        self._run = _direct_run(len(cases), steps)
+        self._run = direct_run(len(cases), steps)
 
     def peaks(self, z: Callable[[np.ndarray], np.ndarray], end: float, remember: bool = False
               ) -> tuple[np.ndarray, np.ndarray]:
@@ -192,7 +192,7 @@ class ContactStepper:
         missing = [j for j in range(n) if found[j] is None]
         if missing:
             columns = missing if len(missing) <= PARTIAL_MOST else list(range(n))
-            run = self._run if len(columns) == n else _direct_run(len(columns), self.steps)
+            run = self._run if len(columns) == n else direct_run(len(columns), self.steps)
             peak, energy = self._simulate(run, self.P[:, columns], zs, dt, runs)
             for i, j in enumerate(columns):
                 found[j] = (peak[i].copy(), float(energy[i]))
@@ -213,8 +213,9 @@ class ContactStepper:
 
 
 @cache
-def _direct_run(cases: int, steps: int) -> Direct:
-    # called on numpy memory: converting its rows through a DM took a third of a run
+def direct_run(cases: int, steps: int) -> Direct:
+    """`stepper_run` called on numpy memory (converting its rows through a DM took a third
+    of a run)."""
     return Direct(stepper_run(cases, steps))
 
 

@@ -23,7 +23,8 @@ engine, with one worker and with one per core, cold and warm-started from a neig
 points per second, the median time per point, IPOPT's median solve time and iterations,
 and the sweep command itself in a fresh process.
 With --robustness: 256 points of the misalignment box through the contact for the paper's
-strategy made safe, with and without the compile, and the rigid claim's search.
+strategy made safe, with and without the compile, the rigid claim's search, and (unless
+--no-exchange) that strategy's robust plan by exchange from the eight cases.
 A benchmark, not a test: it prints, it does not assert.
 """
 
@@ -320,16 +321,18 @@ def cycle_benchmark(repeats: int, say: Progress) -> int:
     return 0
 
 
-def robustness_benchmark(repeats: int, say: Progress) -> int:
-    """Issue 15's targets: 256 Sobol points of the box through the contact for the paper's
-    strategy made safe (computed once, not timed): the compiled stepper in stacks and the
-    energy bound of each, each run with an empty library cache (so the compile is counted),
-    then warm (without the compile), and without the bounds; the rigid claim's search (the
-    min-curve against 256 points and the climbs); medians of `repeats`."""
+def robustness_benchmark(repeats: int, say: Progress, exchange: bool = True) -> int:
+    """256 Sobol points of the box through the contact for the paper's strategy made safe
+    (computed once, not timed): the compiled stepper in stacks and the energy bound of each,
+    each run with an empty library cache (so the compile is counted), then warm (without the
+    compile), and without the bounds; the rigid claim's search (the min-curve against 256
+    points and the climbs); with `exchange`, the robust plan by exchange from the eight cases
+    to convergence (`studies.robustness`'s contact exchange, nothing remembered from before;
+    about a minute a run); medians of `repeats`."""
     from models import contact_stepper, wall_bound
     from models.contact_stepper import ContactStepper
-    from ocp.contact_plan.robustness import ContactChecker
-    from ocp.contact_plan.strategies import largest_safe_cap
+    from ocp.contact_plan.robustness import ContactChecker, robust_strategy
+    from ocp.contact_plan.strategies import capped_insertion, largest_safe_cap
     from ocp.problem.misalignments import MisalignmentBox, sobol_points
     from ocp.rigid_plan.robustness import rigid_claim
 
@@ -344,15 +347,19 @@ def robustness_benchmark(repeats: int, say: Progress) -> int:
                                                        insertion.limits))
     box = MisalignmentBox.of(task)
     points = sobol_points(box, 256)
+    cases_cycle = paper.cycle_s
+
+    def paper_safe(it: InsertionTask, stepper: ContactStepper):
+        return largest_safe_cap(it, b.min_curve, b.H, stepper=stepper)[0]
     rows: dict[str, list[float]] = {}
     kept = os.environ.get("SCARA_CACHE")
     for k in range(repeats):
         say(f"256 points through the contact, run {k + 1}")
         with tempfile.TemporaryDirectory() as folder:
             os.environ["SCARA_CACHE"] = folder
-            contact_stepper.stepper_run.cache_clear()
-            wall_bound.bound_functions.cache_clear()
-            wall_bound.mapped.cache_clear()
+            for cached in (contact_stepper.stepper_run, contact_stepper.direct_run,
+                           wall_bound.bound_functions, wall_bound.mapped):
+                cached.cache_clear()
             checker = ContactChecker(insertion, task, paper)
             t0 = time.perf_counter()
             checker.peaks(points)
@@ -370,19 +377,31 @@ def robustness_benchmark(repeats: int, say: Progress) -> int:
             os.environ.pop("SCARA_CACHE", None)
         else:
             os.environ["SCARA_CACHE"] = kept
-        contact_stepper.stepper_run.cache_clear()
-        wall_bound.bound_functions.cache_clear()
-        wall_bound.mapped.cache_clear()
+        for cached in (contact_stepper.stepper_run, contact_stepper.direct_run,
+                       wall_bound.bound_functions, wall_bound.mapped):
+            cached.cache_clear()
         t0 = time.perf_counter()
         rigid_claim(model, task, cases, MisalignmentBox.of(task, positive=True))
         rows.setdefault("rigid claim, paper's signs (256 points, 12 climbs) s", []).append(
             time.perf_counter() - t0)
+        if exchange:
+            say(f"the robust plan by exchange, run {k + 1}")
+            contact_stepper.CASE_MEMO.clear()     # from nothing remembered, as a command
+            capped_insertion.cache_clear()
+            t0 = time.perf_counter()
+            robust = robust_strategy(model, task, cases, paper_safe, box, rounds=12)
+            rows.setdefault("robust plan by exchange, from the eight cases s", []).append(
+                time.perf_counter() - t0)
+            plans = (len(robust.rounds), robust.rounds[-1]["cycle_s"], robust.converged)
     print(f"the misalignment box, default task, the paper's strategy made safe, "
           f"{os.cpu_count()}-core machine (load average {os.getloadavg()[0]:.1f}); medians of "
           f"{repeats} run(s)")
     for name, values in rows.items():
         print(f"  {name:<56} {np.median(values):8.2f}   (runs: "
               + ", ".join(f"{v:.2f}" for v in values) + ")")
+    if exchange:
+        print(f"  the exchange: {plans[0]} plans, cycle {cases_cycle * 1e3:.2f} -> "
+              f"{plans[1] * 1e3:.2f} ms, {'converged' if plans[2] else 'not converged'}")
     return 0
 
 
@@ -407,6 +426,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="benchmark the contact-consistent plan (minutes)")
     parser.add_argument("--robustness", action="store_true",
                         help="benchmark the search over the misalignment box")
+    parser.add_argument("--no-exchange", action="store_true",
+                        help="with --robustness: leave out the robust plan by exchange (about "
+                             "a minute a run)")
     parser.add_argument("--points", type=int, default=100,
                         help="--sweep: points, as a square chamfer × friction grid")
     args = parser.parse_args(argv)
@@ -416,7 +438,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.cycle:
         return cycle_benchmark(args.repeats or 1, say)
     if args.robustness:
-        return robustness_benchmark(args.repeats or 3, say)
+        return robustness_benchmark(args.repeats or 3, say, not args.no_exchange)
     print(f"{os.cpu_count()}-core machine; holes: " + "; ".join(
         f"{name} " + (f"({h['hole.x_m']:.3f}, {h['hole.y_m']:.3f}) m" if h else "(the task's)")
         for name, h in HOLES.items() if name in args.holes))

@@ -192,7 +192,7 @@ def speed_capped(profile: SampledProfile, v_cap: float, a_max: float, H: float,
     """The largest insertion below the profile (held at H after it) whose speed stays within
     v_cap and acceleration within a_max (`insertion_below`), up to its crossing."""
     t = _capped_grid(profile.crossing, v_cap, H, samples)
-    z = _largest_below(np.asarray(profile.t, float).tobytes(),
+    z = capped_insertion(np.asarray(profile.t, float).tobytes(),
                        np.asarray(profile.z, float).tobytes(), profile.crossing, v_cap, a_max,
                        H, samples)
     if z is None:
@@ -207,8 +207,8 @@ def _capped_grid(crossing: float, v_cap: float, H: float, samples: int) -> np.nd
 
 
 @lru_cache(maxsize=256)
-def _largest_below(t: bytes, z: bytes, crossing: float, v_cap: float, a_max: float, H: float,
-                   samples: int) -> np.ndarray | None:
+def capped_insertion(t: bytes, z: bytes, crossing: float, v_cap: float, a_max: float,
+                     H: float, samples: int) -> np.ndarray | None:
     """`speed_capped`'s LP on the profile's samples (as bytes, to be a key): the dearest part
     of a capped strategy (60 ms), asked again for the same caps by each round of an exchange
     (the edge's walk takes the same speeds every time). Read-only."""
