@@ -2,7 +2,7 @@
 
     python -m studies.min_time --chamfer 45 [--task FILE] [--robot FILE] [-N 100]
                                [--signs all] [--dynamics linearised|nonlinear] [--out DIR]
-                               [--servo-hz HZ] [--cases-only] [--no-recommended]
+                               [--servo-hz HZ] [--cases-only | --robust] [--no-recommended]
                                [--no-figures] [--no-contact]
 
 Plans the paper's baseline (step responses, min-curve, constant speed), solves the
@@ -104,8 +104,14 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
                              "until the search finds nothing over the allowable: a minute or "
                              "two more; in summary.yaml's `recommended.robustness` and "
                              "`.robust_steps`)")
+    parser.add_argument("--robust", action="store_true",
+                        help="the default, named as in python -m studies.cycle: the plan "
+                             "handed out is searched over the misalignment box and safe there")
     args = parser.parse_args(argv)
     check_arguments(args)
+    if args.robust and (args.cases_only or args.no_contact or args.no_recommended):
+        raise InputError("--robust: not with --cases-only, --no-contact or --no-recommended "
+                         "(each leaves out the box search of the plan handed out)")
     if args.cases_only and (args.no_contact or args.no_recommended):
         raise InputError("--cases-only: concerns the recommended plan; drop "
                          "--no-contact and --no-recommended")

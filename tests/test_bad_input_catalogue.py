@@ -97,6 +97,8 @@ CATALOGUE = {
     # sizes beyond a stated limit, refused with the limit named
     "min_time -N 1e8": ("min_time", ["-N", "100000000"], None, 2, ["-N", "100000000", "1000]"]),
     "min_time -N 2": ("min_time", ["-N", "2"], None, 2, ["-N", "got 2", "[5,"]),
+    "min_time --robust --cases-only": ("min_time", ["--robust", "--cases-only"], None, 2,
+                                       ["--robust", "--cases-only"]),
     "min_time --dt-us 0.001": ("min_time", ["--dt-us", "0.001"], None, 2,
                                ["--dt-us", "0.001", "[1, 1000]"]),
     "cycle --dt-us 1e9": ("cycle", ["--dt-us", "1e9"], None, 2, ["--dt-us", "1e+09", "1000]"]),
