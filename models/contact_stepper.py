@@ -17,6 +17,7 @@ the exact simulation (`models.contact.simulate_contact`, CVODES, the nonlinear r
 from __future__ import annotations
 
 import hashlib
+import os
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
@@ -225,6 +226,11 @@ class CaseMemo:
 
     def __init__(self, size: int):
         self.size, self._kept, self._lock = size, OrderedDict(), threading.Lock()
+        # a process forked while another thread held the lock would wait for it for ever
+        os.register_at_fork(after_in_child=self._new_lock)
+
+    def _new_lock(self) -> None:
+        self._lock = threading.Lock()
 
     def get(self, keys: list[bytes]) -> list[tuple[np.ndarray, float] | None]:
         with self._lock:
