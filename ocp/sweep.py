@@ -52,6 +52,7 @@ from pathlib import Path
 import dask
 import numpy as np
 from distributed import Client, LocalCluster, as_completed, get_worker
+from distributed.diagnostics.plugin import WorkerPlugin
 from distributed.scheduler import KilledWorker
 from tqdm import tqdm
 
@@ -525,7 +526,28 @@ def sweep_client(scheduler: str | None = None, workers: int | None = None) -> It
             LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                          dashboard_address=":0", silence_logs=logging.ERROR) as cluster, \
             Client(cluster, set_as_default=False) as client:
+        client.register_plugin(QuietStop())
         yield client
+
+
+HEARTBEAT_FAILED = "Failed to communicate with scheduler during heartbeat"
+
+
+def _not_a_stop_heartbeat(record: logging.LogRecord) -> bool:
+    return not record.getMessage().startswith(HEARTBEAT_FAILED)
+
+
+class QuietStop(WorkerPlugin):
+    """On the local cluster's workers: a heartbeat that fails because the cluster is being
+    stopped is not logged. Dask logs it as an error with its traceback when the scheduler
+    drops a worker's connection before the worker has heard that it is closing
+    (dask/distributed#7105, #9032), after a sweep that went well. The scheduler lives in
+    the command's process, so it is never lost otherwise."""
+
+    name = "quiet-stop"
+
+    def setup(self, worker) -> None:
+        logging.getLogger("distributed.worker").addFilter(_not_a_stop_heartbeat)
 
 
 def check_single_threaded(client: Client, what: str) -> None:

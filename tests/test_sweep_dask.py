@@ -4,6 +4,7 @@ sweep killed and resumed. Tiny grids at N = 30 keep each test within a few tens 
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import socket
@@ -16,7 +17,7 @@ import pyarrow.parquet as pq
 import pytest
 from conftest import ROOT
 
-from ocp.sweep import PointSolver, grid, run_sweep, stretches, sweep_client
+from ocp.sweep import HEARTBEAT_FAILED, PointSolver, grid, run_sweep, stretches, sweep_client
 
 GRID = ["--param", "chamfer_deg=40,45,50,55", "--param", "mu=0,0.1"]
 POINTS = grid({"chamfer_deg": [40.0, 45.0, 50.0, 55.0], "mu": [0.0, 0.1]})
@@ -247,3 +248,17 @@ def test_a_worker_killed_midway_is_retried_once_then_its_points_are_recorded(kil
         else:
             assert r["status"] == "ok", r
             assert r["T_opt_s"] <= r["T_min_s"] * (1 + 1e-6)
+
+
+def test_the_local_workers_leave_out_the_heartbeat_lost_to_the_stop_and_nothing_else():
+    """Dask logs a heartbeat that fails as the cluster stops under a worker as an error with
+    its traceback; on the local cluster's workers that one message is left out, and any
+    other error still reaches their logs (and the terminal)."""
+    worker_log = logging.getLogger("distributed.worker")
+    with sweep_client(workers=1) as client:
+        client.run(worker_log.error, f"{HEARTBEAT_FAILED}.")
+        client.run(worker_log.error, "another error")
+        logged = [m for w in client.get_worker_logs().values() for level, m in w
+                  if level == "ERROR"]
+    assert any("another error" in m for m in logged)
+    assert not any(HEARTBEAT_FAILED in m for m in logged)
