@@ -37,6 +37,7 @@ from models.errors import InputError
 from models.robot import DEFAULT_ROBOT, load_robot
 from models.scara import ScaraModel
 from ocp.contact_plan.contact_optimum import contact_optimum
+from ocp.contact_plan.forked import Forked
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.robustness import (
     REFINE_STARTS,
@@ -48,7 +49,7 @@ from ocp.contact_plan.robustness import (
 from ocp.contact_plan.strategies import largest_safe_cap, largest_safe_speed
 from ocp.problem.cases import build_cases
 from ocp.problem.misalignments import SAMPLES, SEED, MisalignmentBox, signed
-from ocp.problem.task import load_task
+from ocp.problem.task import Task, load_task
 from ocp.rigid_plan.baseline import plan_baseline
 from ocp.rigid_plan.robustness import rigid_claim, robust_rigid_plan
 from studies._cli import Progress, common_arguments, run, staged_output, task_arguments
@@ -100,32 +101,29 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
-def main(argv: list[str] | None = None) -> int:
-    start = time.perf_counter()
-    args = arguments(argv)
-    say = Progress(args.quiet)
-    task = load_task(args.task, chamfer_deg=args.chamfer, signs=args.signs)
-    model = ScaraModel(load_robot(args.robot or DEFAULT_ROBOT))
-    cases = build_cases(task)
-    box = MisalignmentBox.of(task)
-    summary: dict = {"box": {"d_m": box.d, "dtheta_rad": box.dtheta, "samples": args.samples,
-                             "seed": args.seed}}
-
-    say("rigid claim: the min-curve against the box (the paper's signs, every sign)")
+def rigid_part(model: ScaraModel, task: Task, cases: list, samples: int, seed: int,
+               rounds: int) -> dict:
+    """The rigid claim over the box (the paper's signs, every sign) and, with `rounds`, the
+    rigid exchange: one core's work, run beside the contact part; quiet (its numbers are
+    in the summary and the report)."""
     claims = {}
     for positive in (True, False):
         row, search = rigid_claim(model, task, cases, MisalignmentBox.of(task, positive),
-                                  args.samples, args.seed)
+                                  samples, seed)
         claims["paper_signs" if positive else "every_sign"] = {**row, **search.summary()}
-    summary["rigid_claim"] = claims
-    if args.rigid_rounds:
-        say("rigid exchange: the min-curve re-planned with the worst point added")
-        summary["rigid_exchange"] = {
+    sections: dict = {"rigid_claim": claims}
+    if rounds:
+        sections["rigid_exchange"] = {
             key: robust_rigid_plan(model, task, cases, MisalignmentBox.of(task, positive),
-                                   args.rigid_rounds, args.samples, args.seed,
-                                   say=say).summary()
+                                   rounds, samples, seed).summary()
             for key, positive in (("paper_signs", True), ("every_sign", False))}
+    return sections
 
+
+def contact_part(model: ScaraModel, task: Task, cases: list, box: MisalignmentBox,
+                 args: argparse.Namespace, say: Progress) -> tuple[dict, ContactSearch]:
+    """The chosen plan, its search through the contact and, with --exchange-rounds, its
+    exchange: the summary's sections and the search."""
     b = plan_baseline(model, cases)
     insertion = InsertionTask.of(model, task, cases)
     stepper = ContactStepper(model, cases, insertion.law, insertion.limits)
@@ -149,13 +147,33 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     found = search_contact(ContactChecker(insertion, task, strategy), box, strategy.name,
                            args.samples, args.seed, args.starts)
-    summary["contact_search"] = {**found.summary(), "cycle_s": float(strategy.cycle_s),
-                                 "search_s": time.perf_counter() - t0}
+    sections: dict = {"contact_search": {**found.summary(), "cycle_s": float(strategy.cycle_s),
+                                         "search_s": time.perf_counter() - t0}}
     if args.exchange_rounds:
         say("contact exchange: the plan re-planned with the worst point added")
-        summary["contact_exchange"] = robust_strategy(
+        sections["contact_exchange"] = robust_strategy(
             model, task, cases, planner, box, args.exchange_rounds, args.samples, args.seed,
             args.starts, say=say, first=(strategy, found), added=args.add).summary()
+    return sections, found
+
+
+def main(argv: list[str] | None = None) -> int:
+    start = time.perf_counter()
+    args = arguments(argv)
+    say = Progress(args.quiet)
+    task = load_task(args.task, chamfer_deg=args.chamfer, signs=args.signs)
+    model = ScaraModel(load_robot(args.robot or DEFAULT_ROBOT))
+    cases = build_cases(task)
+    box = MisalignmentBox.of(task)
+    summary: dict = {"box": {"d_m": box.d, "dtheta_rad": box.dtheta, "samples": args.samples,
+                             "seed": args.seed}}
+
+    say("rigid claim and rigid exchange: the min-curve against the box (the paper's signs, "
+        "every sign), in another process beside the contact part")
+    with Forked(rigid_part, model, task, cases, args.samples, args.seed,
+                args.rigid_rounds) as rigid:
+        contact, found = contact_part(model, task, cases, box, args, say)
+        summary.update({**rigid.result(), **contact})
     summary["task"] = task.raw
     summary["wall_time_s"] = time.perf_counter() - start
 

@@ -27,7 +27,14 @@ from ocp.contact_plan.robustness import (
 )
 from ocp.contact_plan.strategies import constant_speed_strategy, largest_safe_speed
 from ocp.problem.cases import build_cases, case_for
-from ocp.problem.misalignments import MisalignmentBox, cases_at, grid_points, signed, sobol_points
+from ocp.problem.misalignments import (
+    SEED,
+    MisalignmentBox,
+    cases_at,
+    grid_points,
+    signed,
+    sobol_points,
+)
 from ocp.problem.task import load_task
 from ocp.rigid_plan.baseline import plan_baseline
 from ocp.rigid_plan.profiles import crossing_check
@@ -234,6 +241,29 @@ def test_robustness_command_refuses_bad_counts(argv, field, capsys, tmp_path):
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"error: {field}:") and len(err.splitlines()) == 1
     assert not (tmp_path / "out").exists()
+
+
+def test_robustness_command_runs_the_rigid_part_beside_the_contact_part(model, task, cases,
+                                                                        tmp_path):
+    """Reduced (16 samples, one climb, one rigid round, no contact exchange): the rigid
+    claim and exchange, run in a forked process beside the contact part, are in the summary
+    as this process computes them, and in the summary's order."""
+    import yaml
+
+    from studies._cli import run
+    from studies.robustness import main, rigid_part
+
+    out = tmp_path / "out"
+    assert run(main, ["--samples", "16", "--starts", "1", "--rigid-rounds", "1",
+                      "--exchange-rounds", "0", "--no-figures", "--quiet",
+                      "--out", str(out)]) == 0
+    summary = yaml.safe_load((out / "summary.yaml").read_text())
+    assert list(summary) == ["box", "rigid_claim", "rigid_exchange", "contact_search", "task",
+                             "wall_time_s"]
+    here = yaml.safe_load(yaml.safe_dump(rigid_part(model, task, cases, 16, SEED, 1),
+                                         sort_keys=False, allow_unicode=True))
+    assert summary["rigid_claim"] == here["rigid_claim"]
+    assert summary["rigid_exchange"] == here["rigid_exchange"]
 
 
 def test_an_aligned_point_is_refused_as_a_case_and_passes_the_checks(model, task, cases,
