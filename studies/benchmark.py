@@ -31,7 +31,6 @@ A benchmark, not a test: it prints, it does not assert.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import subprocess
 import sys
@@ -40,6 +39,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import yaml
 
 from models.robot import DEFAULT_ROBOT, load_robot
@@ -200,15 +200,10 @@ def sweep_benchmark(points: int, repeats: int, say: Progress) -> int:
         with tempfile.TemporaryDirectory() as folder:
             subprocess.run([sys.executable, "-m", "studies.sweep", "--quiet", "--out", folder,
                             "--param", f"chamfer_deg=30:75:{side}", "--param",
-                            f"mu=0:0.45:{side}", "--workers", str(n)]
+                            f"mu=0:0.45:{side}", "--workers", str(n), "--stretch", str(STRETCH)]
                            + ([] if warm else ["--cold"]), check=True,
                            cwd=Path(__file__).resolve().parent.parent)
-            with open(Path(folder) / "results.csv", newline="") as table:
-                return [{**row, "elapsed_s": float(row["elapsed_s"]),
-                         "solve_s": float(row["solve_s"] or "nan"),
-                         "iterations": float(row["iterations"] or "nan"),
-                         "nlp_built": row["nlp_built"] == "True"}
-                        for row in csv.DictReader(table)]
+            return pq.read_table(Path(folder) / "results.parquet").to_pylist()
 
     # the Dask workers are forked from a fork server that imports the engine once a process;
     # the command starts it before its own imports (which take as long), so here it is
@@ -347,7 +342,12 @@ def robustness_benchmark(repeats: int, say: Progress, exchange: bool = True) -> 
                                                        insertion.limits))
     box = MisalignmentBox.of(task)
     points = sobol_points(box, 256)
-    cases_cycle = paper.cycle_s
+
+    def forget_compiled() -> None:
+        """The loaded libraries forgotten: the next call loads (or compiles) them again."""
+        for cached in (contact_stepper.stepper_run, contact_stepper.direct_run,
+                       wall_bound.bound_functions, wall_bound.mapped):
+            cached.cache_clear()
 
     def paper_safe(it: InsertionTask, stepper: ContactStepper):
         return largest_safe_cap(it, b.min_curve, b.H, stepper=stepper)[0]
@@ -357,9 +357,7 @@ def robustness_benchmark(repeats: int, say: Progress, exchange: bool = True) -> 
         say(f"256 points through the contact, run {k + 1}")
         with tempfile.TemporaryDirectory() as folder:
             os.environ["SCARA_CACHE"] = folder
-            for cached in (contact_stepper.stepper_run, contact_stepper.direct_run,
-                           wall_bound.bound_functions, wall_bound.mapped):
-                cached.cache_clear()
+            forget_compiled()
             checker = ContactChecker(insertion, task, paper)
             t0 = time.perf_counter()
             checker.peaks(points)
@@ -377,9 +375,7 @@ def robustness_benchmark(repeats: int, say: Progress, exchange: bool = True) -> 
             os.environ.pop("SCARA_CACHE", None)
         else:
             os.environ["SCARA_CACHE"] = kept
-        for cached in (contact_stepper.stepper_run, contact_stepper.direct_run,
-                       wall_bound.bound_functions, wall_bound.mapped):
-            cached.cache_clear()
+        forget_compiled()
         t0 = time.perf_counter()
         rigid_claim(model, task, cases, MisalignmentBox.of(task, positive=True))
         rows.setdefault("rigid claim, paper's signs (256 points, 12 climbs) s", []).append(
@@ -400,7 +396,7 @@ def robustness_benchmark(repeats: int, say: Progress, exchange: bool = True) -> 
         print(f"  {name:<56} {np.median(values):8.2f}   (runs: "
               + ", ".join(f"{v:.2f}" for v in values) + ")")
     if exchange:
-        print(f"  the exchange: {plans[0]} plans, cycle {cases_cycle * 1e3:.2f} -> "
+        print(f"  the exchange: {plans[0]} plans, cycle {paper.cycle_s * 1e3:.2f} -> "
               f"{plans[1] * 1e3:.2f} ms, {'converged' if plans[2] else 'not converged'}")
     return 0
 
