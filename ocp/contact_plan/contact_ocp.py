@@ -75,6 +75,10 @@ THREADS = min(2, os.cpu_count() or 1)   # the cases' shooting split over this ma
 SOLVER = "sqpmethod"
 SQP_OPTIONS = {
     "hessian_approximation": "limited-memory",   # damped BFGS, dense: K variables
+    # a step that the merit function rejects is corrected back onto the linearised rows
+    # before the line search shortens it: the binding rows are curved in x, and without the
+    # correction the search failed step after step until the iterate left the bounds
+    "second_order_corrections": True,
     "qpsol": "qpoases",
     "qpsol_options": {"printLevel": "none", "error_on_fail": False},
     "max_iter": 300,
