@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from models.contact import exact_functions
 from models.errors import InfeasibleError
 from models.wall_bound import bound_functions
 from ocp.contact_plan.contact_ocp import ContactOCP
@@ -152,7 +153,8 @@ def in_parallel(function: Callable, items: list, workers: int) -> list:
     workers = max(1, min(workers, len(items)))
     if workers == 1:
         return [function(item) for item in items]
-    bound_functions()     # the verdicts' energy bound, loaded once for every worker
+    bound_functions()     # the verdicts' energy bound and exact simulation, loaded once for
+    exact_functions()     # every worker (each worker's first verdict built them: 0.3 s)
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
         return list(pool.map(function, items))
 
