@@ -169,6 +169,18 @@ class Progress:
             print(f"… {message}", file=sys.stderr, flush=True)
 
 
+def task_inputs(args: argparse.Namespace) -> tuple:
+    """The task, robot model and misalignment cases that `task_arguments` (and --robot)
+    name. Imported here: the sweep commands load this module before the engine."""
+    from models.robot import DEFAULT_ROBOT, load_robot
+    from models.scara import ScaraModel
+    from ocp.problem.cases import build_cases
+    from ocp.problem.task import load_task
+
+    task = load_task(args.task, chamfer_deg=args.chamfer, signs=args.signs)
+    return task, ScaraModel(load_robot(args.robot or DEFAULT_ROBOT)), build_cases(task)
+
+
 def task_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--chamfer", type=float, default=None,
                         help="chamfer angle α in degrees (default: the task's, 45)")

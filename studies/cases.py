@@ -14,10 +14,6 @@ import csv
 
 import numpy as np
 
-from models.robot import DEFAULT_ROBOT, load_robot
-from models.scara import ScaraModel
-from ocp.problem.cases import build_cases
-from ocp.problem.task import load_task
 from ocp.rigid_plan.baseline import Baseline, plan_baseline
 from studies._cli import (
     Progress,
@@ -26,6 +22,7 @@ from studies._cli import (
     run,
     staged_output,
     task_arguments,
+    task_inputs,
 )
 from studies._reports import plot_allowable
 
@@ -71,9 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     check_arguments(args)
     say = Progress(args.quiet)
-    task = load_task(args.task, chamfer_deg=args.chamfer, signs=args.signs)
-    model = ScaraModel(load_robot(args.robot or DEFAULT_ROBOT))
-    cases = build_cases(task)
+    task, model, cases = task_inputs(args)
     say(f"step responses of {len(cases)} cases at chamfer {np.degrees(task.chamfer):g} deg")
     b = plan_baseline(model, cases, dt_export=args.dt_us * 1e-6)
     with staged_output(args.out) as out:

@@ -23,12 +23,9 @@ import numpy as np
 import yaml
 
 from models.errors import InputError
-from models.robot import DEFAULT_ROBOT, load_robot
-from models.scara import ScaraModel
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.validation import validate_in_contact
-from ocp.problem.cases import build_cases
-from ocp.problem.task import STIFFNESS_RANGE, contact_law, load_task
+from ocp.problem.task import STIFFNESS_RANGE, contact_law
 from ocp.rigid_plan.baseline import plan_baseline
 from ocp.rigid_plan.min_time import MinTimePlanner
 from studies._cli import (
@@ -40,6 +37,7 @@ from studies._cli import (
     run,
     staged_output,
     task_arguments,
+    task_inputs,
 )
 from studies._reports import pyplot
 
@@ -67,9 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     args = arguments(argv)
     say = Progress(args.quiet)
-    task = load_task(args.task, chamfer_deg=args.chamfer, signs=args.signs)
-    model = ScaraModel(load_robot(args.robot or DEFAULT_ROBOT))
-    cases = build_cases(task)
+    task, model, cases = task_inputs(args)
     dt = args.dt_us / 1e6
     say("baseline and the rigid optimum")
     b = plan_baseline(model, cases, dt_export=dt)

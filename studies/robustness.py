@@ -34,7 +34,6 @@ import yaml
 
 from models.contact_stepper import ContactStepper
 from models.errors import InputError
-from models.robot import DEFAULT_ROBOT, load_robot
 from models.scara import ScaraModel
 from ocp.contact_plan.contact_optimum import contact_optimum
 from ocp.contact_plan.forked import Forked
@@ -47,12 +46,11 @@ from ocp.contact_plan.robustness import (
     search_contact,
 )
 from ocp.contact_plan.strategies import largest_safe_cap, largest_safe_speed
-from ocp.problem.cases import build_cases
 from ocp.problem.misalignments import SAMPLES, SEED, MisalignmentBox, signed
-from ocp.problem.task import Task, load_task
+from ocp.problem.task import Task
 from ocp.rigid_plan.baseline import plan_baseline
 from ocp.rigid_plan.robustness import rigid_claim, robust_rigid_plan
-from studies._cli import Progress, common_arguments, run, staged_output, task_arguments
+from studies._cli import Progress, common_arguments, run, staged_output, task_arguments, task_inputs
 from studies._reports import plot_histogram, plot_map, write_samples
 
 PLANS = ("paper-safe", "constant", "contact-optimum")
@@ -161,9 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     args = arguments(argv)
     say = Progress(args.quiet)
-    task = load_task(args.task, chamfer_deg=args.chamfer, signs=args.signs)
-    model = ScaraModel(load_robot(args.robot or DEFAULT_ROBOT))
-    cases = build_cases(task)
+    task, model, cases = task_inputs(args)
     box = MisalignmentBox.of(task)
     summary: dict = {"box": {"d_m": box.d, "dtheta_rad": box.dtheta, "samples": args.samples,
                              "seed": args.seed}}
