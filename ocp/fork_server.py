@@ -16,6 +16,12 @@ import sys
 import time
 from collections.abc import Iterator
 
+# what a sweep's worker imports before its first point: the engine, and the parts of SciPy its
+# points use, which the models import where they are used (a command's start does not need
+# them; a worker that imports them at its first point loses 0.4 s there)
+SWEEP_WORKER = ["ocp.sweep", "scipy.integrate", "scipy.interpolate", "scipy.linalg",
+                "scipy.optimize"]
+
 
 def start_fork_server(preload: list[str]) -> None:
     """Start this process's fork server, importing `preload`, and return at once (the server

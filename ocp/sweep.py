@@ -60,7 +60,7 @@ from models.errors import InfeasibleError, InputError
 from models.kinematics import hand_position, joint_angles
 from models.robot import DEFAULT_ROBOT, RobotParameters, load_robot
 from models.scara import ScaraModel
-from ocp.fork_server import main_module_not_reimported, start_fork_server
+from ocp.fork_server import SWEEP_WORKER, main_module_not_reimported, start_fork_server
 from ocp.problem.cases import build_cases
 from ocp.problem.task import Task, load_task
 from ocp.rigid_plan.baseline import Baseline, plan_baseline
@@ -516,7 +516,7 @@ def sweep_client(scheduler: str | None = None, workers: int | None = None) -> It
     # the system time of a point, about 10 % of it); the workers forked from a fork server
     # (started once, single-threaded, Dask and numpy imported) rather than each spawned
     # afresh: 0.5-1 s less a sweep, most of it in stopping the workers, the same rows
-    start_fork_server([__name__])    # if not started yet: the workers import this module once
+    start_fork_server(SWEEP_WORKER)    # if not started yet: the workers import the engine once
     with dask.config.set({"distributed.scheduler.allowed-failures": RETRIES,
                           "distributed.worker.profile.enabled": False,
                           "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
@@ -652,17 +652,20 @@ def _run(points: list[dict], settings: SweepSettings, client: Client, progress: 
     check_single_threaded(client, "the sweep's cluster")
     tag = uuid.uuid4().hex[:8]
     runs = stretches(points, max(1, stretch or stretch_for(len(points))))
-    futures = {client.submit(solve_stretch, settings, run, retries=RETRIES, pure=False,
-                             key=f"sweep-{tag}-stretch-{k}"): run for k, run in enumerate(runs)}
+    # one graph for every stretch, and the results gathered as they complete, in batches:
+    # a submission and a gather per stretch cost the scheduler (in this process, on the
+    # cores the workers use) 10 ms of CPU each
+    futures = client.map(solve_stretch, [settings] * len(runs), runs, retries=RETRIES,
+                         pure=False, key=[f"sweep-{tag}-stretch-{k}" for k in range(len(runs))])
+    run_of = {future.key: run for future, run in zip(futures, runs)}
     rows: list[dict | None] = [None] * len(points)
     failed = 0
     with tqdm(total=len(points), unit="pt", desc="sweep", disable=not progress,
               file=sys.stderr, smoothing=0.1) as bar:
-        for future in as_completed(futures, loop=client.loop):
-            run = futures[future]
-            if future.status == "finished":
-                got = future.result()
-            else:
+        for future, got in as_completed(futures, loop=client.loop, with_results=True,
+                                        raise_errors=False):
+            run = run_of[future.key]
+            if future.status != "finished":
                 exc = future.exception() if future.status == "error" else None
                 got = [(i, lost_row(point, exc)) for i, point in run]
             future.release()

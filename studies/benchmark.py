@@ -46,7 +46,7 @@ from models.robot import DEFAULT_ROBOT, load_robot
 from models.scara import ScaraModel
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.validation import validate_in_contact
-from ocp.fork_server import start_fork_server, wait_for_fork_server
+from ocp.fork_server import SWEEP_WORKER, start_fork_server, wait_for_fork_server
 from ocp.problem.cases import build_cases
 from ocp.problem.task import load_task
 from ocp.rigid_plan.baseline import plan_baseline
@@ -209,7 +209,7 @@ def sweep_benchmark(points: int, repeats: int, say: Progress) -> int:
     # the command starts it before its own imports (which take as long), so here it is
     # started, and waited for, before anything is timed: the rows compare the engines
     start = time.perf_counter()
-    start_fork_server(["ocp.sweep"])
+    start_fork_server(SWEEP_WORKER)
     wait_for_fork_server()
     print(f"fork server of the Dask workers started in {time.perf_counter() - start:.2f} s "
           "(once a process; the command starts it beside its own imports)")

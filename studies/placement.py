@@ -19,11 +19,11 @@ import math
 import time
 from pathlib import Path
 
-from ocp.fork_server import start_fork_server
+from ocp.fork_server import SWEEP_WORKER, start_fork_server
 
 if __name__ == "__main__":
     # the local cluster's workers are forked from it: it imports the engine meanwhile
-    start_fork_server(["ocp.sweep"])
+    start_fork_server(SWEEP_WORKER)
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
