@@ -657,14 +657,14 @@ def _run(points: list[dict], settings: SweepSettings, client: Client, progress: 
     # cores the workers use) 10 ms of CPU each
     futures = client.map(solve_stretch, [settings] * len(runs), runs, retries=RETRIES,
                          pure=False, key=[f"sweep-{tag}-stretch-{k}" for k in range(len(runs))])
-    run_of = {future.key: run for future, run in zip(futures, runs)}
+    run_of = dict(zip(futures, runs))
     rows: list[dict | None] = [None] * len(points)
     failed = 0
     with tqdm(total=len(points), unit="pt", desc="sweep", disable=not progress,
               file=sys.stderr, smoothing=0.1) as bar:
         for future, got in as_completed(futures, loop=client.loop, with_results=True,
                                         raise_errors=False):
-            run = run_of[future.key]
+            run = run_of[future]
             if future.status != "finished":
                 exc = future.exception() if future.status == "error" else None
                 got = [(i, lost_row(point, exc)) for i, point in run]
