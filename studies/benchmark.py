@@ -242,6 +242,13 @@ def sweep_benchmark(points: int, repeats: int, say: Progress) -> int:
               f"{np.median([r['iterations'] for r in solved]):5.0f} "
               f"{sum(bool(r['nlp_built']) for r in last):6d} {len(last):4d} "
               f"{len(pts) - len(last):6d}", flush=True)
+    pool_s = [t for t, _ in runs[("pool", cores, True)]]
+    dask_s = [t for t, _ in runs[("dask", cores, True)]]
+    ratios = [d / p for d, p in zip(dask_s, pool_s)]
+    print("side by side, each repeat's pool run followed by its Dask run (warm, "
+          f"{cores} workers): pool {' '.join(f'{t:.2f}' for t in pool_s)} s, Dask "
+          f"{' '.join(f'{t:.2f}' for t in dask_s)} s; Dask / pool "
+          f"{' '.join(f'{r:.3f}' for r in ratios)}, median {np.median(ratios):.3f}")
     print(f"load average after the sweeps: {os.getloadavg()[0]:.1f}")
     tasks = 2000
     say(f"scheduler overhead: {tasks} tiny tasks on a local cluster of {cores} workers")

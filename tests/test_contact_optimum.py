@@ -306,6 +306,28 @@ def test_every_start_reaches_the_same_answer(config):
     assert opt.spread <= 0.01
 
 
+@pytest.mark.parametrize("config", [PERTURBED_AT, A_START_FAILS_AT])
+def test_a_start_refined_with_another_reaches_what_it_would_alone(config):
+    """Starts whose coarse answers coincide are refined once: each start refined with
+    another's coarse answer, refined from its own instead, reaches the same cycle (to 1e-9)
+    and the same plan (to 1e-9 of the depth). At 45° three starts share one coarse optimum;
+    at the moved hole the starts reach distinct ones, which must not be merged."""
+    from ocp.contact_plan.contact_optimum import STAGES, first_stage, last_stages, starts_for
+
+    _, insertion, paper, constant, opt = optimum_at(config)
+    shared = [r for r in opt.runs if r.report["refined_with"] != r.start]
+    if config == PERTURBED_AT:
+        assert shared, "no two starts reached the same coarse optimum here"
+    longest = max(paper.crossing_s, constant.crossing_s)
+    ocps = [ContactOCP(insertion, T_max=2.0 * longest, coefficients=K) for K in STAGES]
+    starts = dict(starts_for(ocps[0], paper, [constant]))
+    for r in shared:
+        _, alone = last_stages(ocps, first_stage(ocps, r.start, starts[r.start]))
+        assert alone.cycle_s == pytest.approx(r.strategy.cycle_s, rel=1e-9), r.start
+        z = np.interp(r.strategy.t, alone.t, alone.z)
+        assert np.abs(z - r.strategy.z).max() <= 1e-9 * insertion.final_depth, r.start
+
+
 def test_the_answer_does_not_move_with_its_inputs_by_1e_9():
     """Cases a and d: the misalignment and the stiffness of joint 1 changed by 1e-9 relative
     move the contact optimum's cycle by less than 0.1 % (the whole procedure: the searches for

@@ -4,9 +4,11 @@ verified one handed out.
 
 Starts: the paper's strategy made safe and the largest safe constant speed (each fitted to
 the NLP's family of profiles), and smooth shapes over fractions of the former's crossing
-time. Each is solved on a coarse family first (STAGES), then on the finer one from there.
-The starts are solved two at a time in forked processes, and each answer is judged by the
-rule on the exact simulation there. The spread of the verified answers is reported: an
+time. Each is solved on a coarse family first (STAGES), then on the finer one from there;
+starts whose coarse answers coincide (SAME_COARSE) are refined once, since the finer stages
+are a function of the coarse answer alone. The starts' coarse solves run two at a time in
+forked processes, then each distinct coarse answer's finer stages and the rule's verdict on
+its answer (the exact simulation). The spread of the verified answers is reported: an
 answer that depended on its start would show as a spread.
 
 A reference beside it: each case's own contact-consistent optimum (the NLP with that case
@@ -23,14 +25,14 @@ import os
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from models.contact import exact_functions
 from models.errors import InfeasibleError
 from models.wall_bound import bound_functions
-from ocp.contact_plan.contact_ocp import ContactOCP
+from ocp.contact_plan.contact_ocp import ContactOCP, OCPSolution
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.safety import Verdict
 from ocp.contact_plan.strategies import Strategy
@@ -39,6 +41,9 @@ START_FRACTIONS = (0.6, 0.9)   # smooth starts at these fractions of the first s
 AGREE = 0.01                  # verified answers within this of the best: start-independent
 STAGES = (4, 6)               # B-spline coefficients per stage: each solved from the last; the
                               # coarse family has fewer local optima, so the starts agree more
+SAME_COARSE = 1e-9            # first-stage answers this close (max. norm of the scaled x, whose
+                              # entries are of order one) are one coarse optimum: the later
+                              # stages are a function of it, so they run once for all its starts
 
 
 def smoothstep(s: np.ndarray) -> np.ndarray:
@@ -124,28 +129,80 @@ def starts_for(ocp: ContactOCP, first: Strategy, others: list[Strategy]) -> list
 _WORKER: dict = {}
 
 
-def _solve_start(item: tuple[str, np.ndarray]) -> Run:
-    """One start (in a worker process, or here): the solver on each stage's family from the last
-    stage's answer, then the rule on the answer."""
+@dataclass
+class Coarse:
+    """One start's first stage: its answer on the coarse family."""
+
+    start: str
+    start_cycle_s: float
+    solution: OCPSolution
+
+
+def first_stage(ocps: list[ContactOCP], start: str, x0: np.ndarray) -> Coarse:
+    """One start's solve on the first stage's family."""
+    return Coarse(start, float(ocps[0].cycle(x0)), ocps[0].solve(x0, start))
+
+
+def last_stages(ocps: list[ContactOCP], coarse: Coarse
+                ) -> tuple[OCPSolution | None, Strategy]:
+    """From a first stage's answer, the later stages, each from the last one's answer: their
+    solve (iterations and time summed over the stages; None if there is one stage) and the
+    final answer."""
+    x, total = coarse.solution.x, None
+    for k in range(1, len(ocps)):
+        x = fitted_start(ocps[k], ocps[k - 1].strategy(x, "stage"))
+        solution = ocps[k].solve(x, coarse.start)
+        x = solution.x
+        if total is not None:
+            solution.iterations += total.iterations
+            solution.solve_s += total.solve_s
+            solution.rounds += total.rounds
+        total = solution
+    return total, ocps[-1].strategy(x, "contact optimum")
+
+
+def _first_stage(item: tuple[str, np.ndarray]) -> Coarse:
+    """In a worker process, or here."""
+    return first_stage(_WORKER["ocps"], *item)
+
+
+def _last_stages(coarse: Coarse) -> tuple[OCPSolution | None, Strategy, Verdict]:
+    """The later stages, then the rule on the answer (in a worker process, or here)."""
     ocps: list[ContactOCP] = _WORKER["ocps"]
     task = ocps[0].task
     task.workers = _WORKER.get("inner_workers", task.workers)
-    name, x0 = item
-    start_cycle = float(ocps[0].cycle(x0))
-    x, iterations, seconds, rounds = x0, 0, 0.0, 0
-    for k, ocp in enumerate(ocps):
-        if k:
-            x = fitted_start(ocp, ocps[k - 1].strategy(x, "stage"))
-        solution = ocp.solve(x, name)
-        x = solution.x
-        iterations += solution.iterations
-        seconds += solution.solve_s
-        rounds += solution.rounds
-    solution.iterations, solution.solve_s, solution.rounds = iterations, seconds, rounds
-    s = ocps[-1].strategy(x, "contact optimum")
-    verdict = task.verdict(s.t, s.z)
+    solution, s = last_stages(ocps, coarse)
+    return solution, s, task.verdict(s.t, s.z)
+
+
+def same_coarse_answers(answers: list[np.ndarray], tol: float = SAME_COARSE) -> list[int]:
+    """For each first-stage answer, the index of the first earlier one within `tol` of it
+    (itself if there is none): starts that reach the same coarse optimum are refined and
+    verified once."""
+    kept: list[int] = []
+    same: list[int] = []
+    for i, x in enumerate(answers):
+        j = next((k for k in kept if np.max(np.abs(x - answers[k])) <= tol), None)
+        if j is None:
+            kept.append(i)
+            j = i
+        same.append(j)
+    return same
+
+
+def _run(coarse: Coarse, fine: tuple[OCPSolution | None, Strategy, Verdict],
+         refined_with: str) -> Run:
+    """A start's record: its own first stage, the later stages' solve (shared with the
+    start `refined_with` if their coarse answers were the same) and the verdict."""
+    last, s, verdict = fine
+    own = coarse.solution
+    solution = replace(own) if last is None else replace(
+        last, start=own.start, iterations=own.iterations + last.iterations,
+        solve_s=own.solve_s + last.solve_s, rounds=own.rounds + last.rounds)
     solution.strategy, solution.verdict = s, verdict
-    return Run(name, start_cycle, solution.report(), s, verdict)
+    report = {**solution.report(), "first_stage_iterations": own.iterations,
+              "first_stage_cycle_s": own.cycle_s, "refined_with": refined_with}
+    return Run(coarse.start, coarse.start_cycle_s, report, s, verdict)
 
 
 def in_parallel(function: Callable, items: list, workers: int) -> list:
@@ -171,8 +228,16 @@ def contact_optimum(task: InsertionTask, start: Strategy, others: list[Strategy]
     ocp = ocps[-1]
     items = starts_for(ocps[0], start, list(others))
     # the starts share the processes; within one, the exact simulation runs its cases in turn
-    _WORKER.update(ocps=ocps, inner_workers=1 if min(workers, len(items)) > 1 else task.workers)
-    runs = in_parallel(_solve_start, items, workers)
+    _WORKER["ocps"] = ocps
+    coarse = in_parallel(_first_stage, items, workers)
+    same = same_coarse_answers([c.solution.x for c in coarse])
+    distinct = sorted(set(same))
+    # the distinct answers share the processes; within one, the exact simulation runs its
+    # cases in turn (all of them if a single answer is left)
+    _WORKER["inner_workers"] = 1 if min(workers, len(distinct)) > 1 else task.workers
+    fine = dict(zip(distinct, in_parallel(_last_stages, [coarse[j] for j in distinct],
+                                          workers)))
+    runs = [_run(c, fine[j], coarse[j].start) for c, j in zip(coarse, same)]
     for r in runs:
         say(f"  from {r.start}: {r.report['status']}, {r.report['iterations']} iterations, "
             f"cycle {r.report['cycle_s'] * 1e3:.2f} ms, {r.verdict.status if r.verdict else '-'}")
@@ -200,14 +265,15 @@ def _solve_alone(item: tuple[int, np.ndarray]) -> dict:
     ocps = [ContactOCP(alone, T_max=_WORKER["T_max"], coefficients=K) for K in STAGES]
     t, z, T = _WORKER["profile"]
     smooth = np.linspace(0.0, T, 201)
-    found = []
+    found, coarse = [], []
     for profile in ((t, z, T), (smooth, ocps[0].h * smoothstep(smooth / T), T)):
-        x = ocps[0].fit(*profile)
-        for k, ocp in enumerate(ocps):
-            if k:
-                x = fitted_start(ocp, ocps[k - 1].strategy(x, "stage"))
-            solution = ocp.solve(x, task.cases[i].name)
-            x = solution.x
+        first = first_stage(ocps, task.cases[i].name, ocps[0].fit(*profile))
+        if same_coarse_answers([*coarse, first.solution.x])[-1] < len(coarse):
+            continue      # the same coarse optimum as a profile before: the same answer
+        coarse.append(first.solution.x)
+        later, s = last_stages(ocps, first)
+        solution = later or first.solution
+        x = solution.x
         last = ocps[-1]
         inside = (last.rows(x).max() <= 1.0 - last.margin + 1e-6
                   and np.all(last.energies(x) <= last.allowed * (1 + 1e-6)))
@@ -215,7 +281,7 @@ def _solve_alone(item: tuple[int, np.ndarray]) -> dict:
             found.append((solution.cycle_s, float(x[-1] * last.T_ref)))
     best = min(found) if found else (np.inf, np.nan)
     return {"case": task.cases[i].name, "cycle_s": best[0], "crossing_s": best[1],
-            "solves_within_margin": len(found)}
+            "solves_within_margin": len(found), "distinct_coarse_optima": len(coarse)}
 
 
 def case_references(task: InsertionTask, ocp: ContactOCP, s: Strategy, workers: int,
