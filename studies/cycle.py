@@ -41,7 +41,7 @@ from ocp.problem.cases import build_cases
 from ocp.problem.misalignments import MisalignmentBox
 from ocp.problem.task import load_task
 from ocp.rigid_plan.baseline import plan_baseline
-from ocp.rigid_plan.min_time import MinTimePlanner
+from ocp.rigid_plan.min_time import rigid_optimum
 from studies._cli import (
     Progress,
     check_arguments,
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     b = plan_baseline(model, cases, dt_export=dt)
     comparison = compare_strategies(
         InsertionTask.of(model, task, cases), b,
-        lambda: MinTimePlanner(model, cases, b.H, b.reference.crossing).plan(b, dt_export=dt),
+        lambda: rigid_optimum(model, cases, b, dt_export=dt),
         say, reference=False)
     # the figures drawn while each case's own optimum is solved: its last cases leave a core
     with drawn_aside(cycle_figures(comparison)) as figures_into:

@@ -39,7 +39,7 @@ from models.scara import ScaraModel
 from ocp.problem.cases import Case, build_cases
 from ocp.problem.task import MAX_APPROACH_M, Task, load_task
 from ocp.rigid_plan.baseline import Baseline, SampledProfile, plan_baseline
-from ocp.rigid_plan.min_time import MinTimePlanner, MinTimeResult, relaxation_applies
+from ocp.rigid_plan.min_time import MinTimeResult, rigid_optimum
 from ocp.rigid_plan.verification import Verification, verify
 from studies._cli import (
     MAX_SERVO_HZ,
@@ -137,22 +137,7 @@ def baseline_of(model: ScaraModel, task: Task, cases: list[Case], dt_export: flo
 def solve(model: ScaraModel, cases: list[Case], baseline: Baseline, N: int, linear: bool,
           dt_export: float, say: Progress) -> tuple[MinTimeResult, dict[str, Verification]]:
     """The optimum from the baseline and the verification of every profile reported."""
-    result = None
-    robot_kind = "linearised" if linear else "nonlinear"
-    if relaxation_applies(baseline):
-        worst = cases[baseline.worst]
-        say(f"optimal control problem, relaxed: the worst case ({worst.name}) alone x {N} "
-            f"intervals ({robot_kind} robot), IPOPT")
-        alone = MinTimePlanner(model, [worst], baseline.H, baseline.reference.crossing, N=N,
-                               linear=linear)
-        relaxed = alone.plan(baseline.alone(baseline.worst), dt_export=dt_export)
-        result = relaxed if relaxed.certified else None
-    if result is None:
-        say(f"optimal control problem: {len(cases)} cases x {N} intervals ({robot_kind} "
-            "robot), IPOPT")
-        planner = MinTimePlanner(model, cases, baseline.H, baseline.reference.crossing, N=N,
-                                 linear=linear)
-        result = planner.plan(baseline, dt_export=dt_export)
+    result = rigid_optimum(model, cases, baseline, N, linear, dt_export, say)
     say("verification: every profile re-simulated with DOP853 on a 10x finer grid")
     profiles = reported_profiles(baseline, result)
     cache: dict = {}

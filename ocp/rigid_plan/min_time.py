@@ -9,6 +9,7 @@ largest admissible one for those loads (the min-curve construction on their resp
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
@@ -236,3 +237,26 @@ class MinTimePlanner:
                              status=status,
                              build_s=self.build_s, solve_s=time.perf_counter() - start,
                              nlp_cases=tuple(c.name for c in self.cases))
+
+
+def rigid_optimum(model: ScaraModel, cases: list[Case], baseline: Baseline, N: int = 100,
+                  linear: bool = False, dt_export: float = 1e-5,
+                  say: Callable[[str], None] = lambda s: None) -> MinTimeResult:
+    """The minimum-time plan of every case: the worst case alone first where that is a
+    relaxation (`relaxation_applies`), whose certificate of the baseline holds for every
+    case at an eighth of the size; else, or if it does not certify, all cases."""
+    robot_kind = "linearised" if linear else "nonlinear"
+    if relaxation_applies(baseline):
+        worst = cases[baseline.worst]
+        say(f"optimal control problem, relaxed: the worst case ({worst.name}) alone x {N} "
+            f"intervals ({robot_kind} robot), IPOPT")
+        alone = MinTimePlanner(model, [worst], baseline.H, baseline.reference.crossing, N=N,
+                               linear=linear)
+        relaxed = alone.plan(baseline.alone(baseline.worst), dt_export=dt_export)
+        if relaxed.certified:
+            return relaxed
+    say(f"optimal control problem: {len(cases)} cases x {N} intervals ({robot_kind} robot), "
+        "IPOPT")
+    planner = MinTimePlanner(model, cases, baseline.H, baseline.reference.crossing, N=N,
+                             linear=linear)
+    return planner.plan(baseline, dt_export=dt_export)
