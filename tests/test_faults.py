@@ -19,11 +19,11 @@ import pytest
 import yaml
 from distributed import Client, LocalCluster
 
+import ocp.rigid_plan.min_time as min_time
 import ocp.rigid_plan.transcription as transcription
 import ocp.sweep
 import studies.min_time
 import studies.sweep
-from ocp.rigid_plan.min_time import MinTimePlanner
 from ocp.sweep import grid, run_sweep
 from studies._cli import EXIT_INFEASIBLE, run
 from studies._reports import drawn_aside
@@ -38,9 +38,9 @@ def columns(path: Path) -> dict[str, np.ndarray]:
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
 
 
-def planner_with(options: dict) -> type[MinTimePlanner]:
+def planner_with(options: dict) -> type[min_time.MinTimePlanner]:
     """The command's planner with IPOPT options added (the fault's injection)."""
-    class Limited(MinTimePlanner):
+    class Limited(min_time.MinTimePlanner):
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **{**kwargs, "options": options})
     return Limited
@@ -65,7 +65,7 @@ def test_ipopt_out_of_its_limits_or_failed_hands_out_the_baseline_and_says_why(
     if fault == "failed":
         monkeypatch.setattr(transcription, "solve_opti", failing_solver(transcription.solve_opti))
     else:
-        monkeypatch.setattr(studies.min_time, "MinTimePlanner", planner_with(fault))
+        monkeypatch.setattr(min_time, "MinTimePlanner", planner_with(fault))
     out = tmp_path / "out"
     assert run(studies.min_time.main, [*RIGID, "--out", str(out)]) == 0
     summary = yaml.safe_load((out / "summary.yaml").read_text())
