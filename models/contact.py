@@ -360,26 +360,72 @@ def simulate_contact(model: ScaraModel, cases: list[MisalignedPeg], law: Contact
     continuous (a corner's force starts from zero, the moment passes through alignment
     linearly, the edge is rounded): its switches are kinks, which BDF's error control
     resolves by shortening its steps across them to the tolerance."""
-    t = np.asarray(t, float)
-    z = np.asarray(z, float)
-    end = t[-1] + settle if until is None else float(until)
-    spacing = float(np.min(np.diff(t))) if len(t) > 1 else end
-    dt = report_dt or min(spacing / 10.0, 2e-6)
-    grid = np.unique(np.r_[np.arange(t[0], end, dt), t[(t > t[0]) & (t < end)], end])
-    knots, values = np.r_[t, max(end, t[-1]) + 1.0], np.r_[z, z[-1]]
-    profile = ca.interpolant("z", "linear", [knots], values)
-    tau, X = ca.MX.sym("t"), ca.MX.sym("x", 6)
-    zt = profile(tau)
-    u = ca.vertcat(zt, ca.jacobian(zt, tau))
-    S = ca.DM(state_scale(model))
+    return simulate_contacts(model, cases, law, limits, [(t, z, until)], settle, report_dt,
+                             linear, reltol, workers)[0]
 
-    f, r = exact_functions(linear), robot_numbers(model)
 
-    def states(c: MisalignedPeg) -> np.ndarray:
+def simulate_contacts(model: ScaraModel, cases: list[MisalignedPeg], law: ContactLaw,
+                      limits: LoadLimits,
+                      profiles: list[tuple[np.ndarray, np.ndarray, float | None]],
+                      settle: float = 0.0, report_dt: float | None = None, linear: bool = False,
+                      reltol: float = CONTACT_RELTOL, workers: int = 1
+                      ) -> list[list[ContactResponse]]:
+    """`simulate_contact` of several profiles (t, z, until), every case of each: the
+    profiles' cases share the `workers` processes at once, the longest simulations first, so
+    that no process waits for another profile's last case. The numbers are each case's
+    alone (every case is integrated on its own)."""
+    runs = [_ProfileRun(model, law, limits, np.asarray(t, float), np.asarray(z, float), settle,
+                        report_dt, linear, reltol, until) for t, z, until in profiles]
+    jobs = [(k, c) for k, _ in enumerate(runs) for c in cases]
+    out: list[list[ContactResponse | None]] = [[None] * len(cases) for _ in runs]
+    workers = max(1, min(workers, len(jobs)))
+    if workers == 1:
+        for i, (k, c) in enumerate(jobs):
+            out[k][i % len(cases)] = runs[k].response(c, runs[k].states(c))
+        return out  # type: ignore[return-value]
+    # the cases are independent: each integrated in a forked process (they inherit the
+    # runs), which sends back the states only (a fifth of the outputs computed from them),
+    # the loads evaluated here as the states arrive
+    order = sorted(range(len(jobs)), key=lambda i: -runs[jobs[i][0]].span)
+    _FORKED["runs"] = runs
+    context = multiprocessing.get_context("fork")
+    with ProcessPoolExecutor(workers, mp_context=context) as pool:
+        for i, x in zip(order, pool.map(_states_of, [jobs[i] for i in order])):
+            k, c = jobs[i]
+            out[k][i % len(cases)] = runs[k].response(c, x)
+    return out  # type: ignore[return-value]
+
+
+class _ProfileRun:
+    """One commanded profile's exact simulation, case by case (`simulate_contact`)."""
+
+    def __init__(self, model: ScaraModel, law: ContactLaw, limits: LoadLimits, t: np.ndarray,
+                 z: np.ndarray, settle: float, report_dt: float | None, linear: bool,
+                 reltol: float, until: float | None):
+        self.model, self.law, self.limits, self.reltol = model, law, limits, reltol
+        end = t[-1] + settle if until is None else float(until)
+        spacing = float(np.min(np.diff(t))) if len(t) > 1 else end
+        dt = report_dt or min(spacing / 10.0, 2e-6)
+        self.grid = np.unique(np.r_[np.arange(t[0], end, dt), t[(t > t[0]) & (t < end)], end])
+        self.span = float(self.grid[-1] - self.grid[0])
+        self.knots, self.values = np.r_[t, max(end, t[-1]) + 1.0], np.r_[z, z[-1]]
+        self.f, self.r = exact_functions(linear), robot_numbers(model)
+        self.zs = np.interp(self.grid, self.knots, self.values)
+        self.zdots = _slopes(self.knots, self.values, self.grid)
+        profile = ca.interpolant("z", "linear", [self.knots], self.values)
+        self.tau, self.X = ca.MX.sym("t"), ca.MX.sym("x", 6)
+        zt = profile(self.tau)
+        self.u = ca.vertcat(zt, ca.jacobian(zt, self.tau))
+        self.S = ca.DM(state_scale(model))
+
+    def states(self, c: MisalignedPeg) -> np.ndarray:
         """The case's robot states on the grid, by CVODES."""
-        p = law_parameters(c, law, model.robot.gripper_compliance)
-        dae = {"t": tau, "x": X, "ode": f.ode(S * X, u, ca.DM(p), ca.DM(r)) / S}
-        options = {"reltol": reltol, "abstol": 1e-13 * reltol / 1e-11, "max_num_steps": 10**7}
+        grid, S = self.grid, self.S
+        p = law_parameters(c, self.law, self.model.robot.gripper_compliance)
+        dae = {"t": self.tau, "x": self.X,
+               "ode": self.f.ode(S * self.X, self.u, ca.DM(p), ca.DM(self.r)) / S}
+        options = {"reltol": self.reltol, "abstol": 1e-13 * self.reltol / 1e-11,
+                   "max_num_steps": 10**7}
         sim = ca.integrator(f"contact_{c.name}", "cvodes", dae, grid[0], list(grid[1:]), options)
         x0 = ca.MX.sym("x0", 6)
         # called on numpy memory: the states of every report time (six per 2 µs) would
@@ -395,29 +441,16 @@ def simulate_contact(model: ScaraModel, cases: list[MisalignedPeg], law: Contact
         np.multiply(xf.T, np.asarray(S).ravel(), out=x[1:])
         return x
 
-    zs = np.interp(grid, knots, values)
-    zdots = _slopes(knots, values, grid)
-
-    def response(c: MisalignedPeg, x: np.ndarray) -> ContactResponse:
-        p = law_parameters(c, law, model.robot.gripper_compliance)
-        F = f.forces_at(x, np.column_stack([zs, zdots]), p, r)[0]
-        E = f.energy_at(x, p, r)[0].ravel()
+    def response(self, c: MisalignedPeg, x: np.ndarray) -> ContactResponse:
+        p = law_parameters(c, self.law, self.model.robot.gripper_compliance)
+        F = self.f.forces_at(x, np.column_stack([self.zs, self.zdots]), p, self.r)[0]
+        E = self.f.energy_at(x, p, self.r)[0].ravel()
         return ContactResponse(
-            case=c, t=grid, z=zs, x=x, w=F[:, Outputs.w], reaction=F[:, Outputs.reaction],
-            normal=F[:, Outputs.normal], lateral=F[:, Outputs.lateral],
-            vertical=F[:, Outputs.vertical], overhang=F[:, Outputs.overhang],
-            penetration=F[:, Outputs.penetration], energy=E, limits=limits,
-            hand_jacobian=np.asarray(model.J0))
-
-    workers = max(1, min(workers, len(cases)))
-    if workers == 1:
-        return [response(c, states(c)) for c in cases]
-    # the cases are independent: each integrated in a forked process (they inherit
-    # `states`), which sends back the states only (a fifth of the outputs computed from them)
-    _FORKED["states"] = states
-    context = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(workers, mp_context=context) as pool:
-        return [response(c, x) for c, x in zip(cases, pool.map(_states_of, cases))]
+            case=c, t=self.grid, z=self.zs, x=x, w=F[:, Outputs.w],
+            reaction=F[:, Outputs.reaction], normal=F[:, Outputs.normal],
+            lateral=F[:, Outputs.lateral], vertical=F[:, Outputs.vertical],
+            overhang=F[:, Outputs.overhang], penetration=F[:, Outputs.penetration], energy=E,
+            limits=self.limits, hand_jacobian=np.asarray(self.model.J0))
 
 
 _FORKED: dict = {}
@@ -434,8 +467,9 @@ def integrator_reason(exc: RuntimeError) -> str:
     return lines[-1] if lines else type(exc).__name__
 
 
-def _states_of(case: MisalignedPeg) -> np.ndarray:
-    return _FORKED["states"](case)
+def _states_of(job: tuple[int, MisalignedPeg]) -> np.ndarray:
+    k, case = job
+    return _FORKED["runs"][k].states(case)
 
 
 def _slopes(knots: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -85,8 +85,8 @@ def compare_strategies(task: InsertionTask, b: Baseline, rigid: Callable[[], Min
     strategies = [(constant, "constant speed"), (paper, "paper"), (paper_safe, "paper, safe"),
                   (unsafe, "rigid optimum"), (optimum.strategy, "contact optimum")]
     names = [c.name for c in task.cases]
-    for s, _ in strategies:      # the full simulations: the figures and the later peaks
-        task.responses(s.t, s.z)
+    # the full simulations (the figures and the later peaks), every strategy's cases at once
+    task.simulate_all([(s.t, s.z) for s, _ in strategies])
     rows = [strategy_row(s, task.verdict(s.t, s.z), kind, names) for s, kind in strategies]
     timing["verification_s"] = time.perf_counter() - t0
     paper_cycle = rows[2]["cycle_s"]

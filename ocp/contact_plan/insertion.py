@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from models.contact import ContactLaw, ContactResponse, LoadLimits, simulate_contact
+from models.contact import ContactLaw, ContactResponse, LoadLimits, simulate_contacts
 from models.scara import ScaraModel
 from ocp.contact_plan.moves import in_hole_move
 from ocp.contact_plan.safety import SafetyRule, Verdict
@@ -92,14 +92,30 @@ class InsertionTask:
             return self._simulated[(key, True)][1]
         return self._simulate(t, z, horizon=False)[1]
 
+    def simulate_all(self, profiles: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        """The full simulations of several profiles (as `responses`, and kept), their cases
+        sharing the processes at once."""
+        todo = list({t.tobytes() + z.tobytes(): (t, z) for t, z in profiles
+                     if (t.tobytes() + z.tobytes(), True) not in self._simulated}.values())
+        self._simulate_many(todo, horizon=True)
+
     def _simulate(self, t: np.ndarray, z: np.ndarray, horizon: bool
                   ) -> tuple[list[ContactResponse], Verdict]:
         key = (t.tobytes() + z.tobytes(), horizon)
         if key not in self._simulated:
-            in_hole = self.crossing_time(t, z)
-            until = None if horizon else in_hole + 10 * REPORT_DT
-            responses = simulate_contact(self.model, self.cases, self.law, self.limits, t, z,
-                                         settle=self.rule.horizon, report_dt=REPORT_DT,
-                                         until=until, workers=self.workers)
-            self._simulated[key] = (responses, self.rule.judge(responses, in_hole))
+            self._simulate_many([(t, z)], horizon)
         return self._simulated[key]
+
+    def _simulate_many(self, profiles: list[tuple[np.ndarray, np.ndarray]], horizon: bool
+                       ) -> None:
+        if not profiles:
+            return
+        in_hole = [self.crossing_time(t, z) for t, z in profiles]
+        runs = [(t, z, None if horizon else T + 10 * REPORT_DT)
+                for (t, z), T in zip(profiles, in_hole)]
+        simulated = simulate_contacts(self.model, self.cases, self.law, self.limits, runs,
+                                      settle=self.rule.horizon, report_dt=REPORT_DT,
+                                      workers=self.workers)
+        for (t, z), T, responses in zip(profiles, in_hole, simulated):
+            self._simulated[(t.tobytes() + z.tobytes(), horizon)] = (
+                responses, self.rule.judge(responses, T))
