@@ -371,9 +371,9 @@ def simulate_contacts(model: ScaraModel, cases: list[MisalignedPeg], law: Contac
                       reltol: float = CONTACT_RELTOL, workers: int = 1
                       ) -> list[list[ContactResponse]]:
     """`simulate_contact` of several profiles (t, z, until), every case of each: the
-    profiles' cases share the `workers` processes at once, the longest simulations first, so
-    that no process waits for another profile's last case. The numbers are each case's
-    alone (every case is integrated on its own)."""
+    profiles' cases share the `workers` processes at once, in order, so that no process
+    waits for another profile's last case. The numbers are each case's alone (every case is
+    integrated on its own)."""
     runs = [_ProfileRun(model, law, limits, np.asarray(t, float), np.asarray(z, float), settle,
                         report_dt, linear, reltol, until) for t, z, until in profiles]
     jobs = [(k, c) for k, _ in enumerate(runs) for c in cases]
@@ -381,19 +381,28 @@ def simulate_contacts(model: ScaraModel, cases: list[MisalignedPeg], law: Contac
     workers = max(1, min(workers, len(jobs)))
     if workers == 1:
         for i, (k, c) in enumerate(jobs):
-            out[k][i % len(cases)] = runs[k].response(c, runs[k].states(c))
+            out[k][i % len(cases)] = runs[k].response(c, _states(runs, k, c))
         return out  # type: ignore[return-value]
     # the cases are independent: each integrated in a forked process (they inherit the
     # runs), which sends back the states only (a fifth of the outputs computed from them),
     # the loads evaluated here as the states arrive
-    order = sorted(range(len(jobs)), key=lambda i: -runs[jobs[i][0]].span)
     _FORKED["runs"] = runs
     context = multiprocessing.get_context("fork")
     with ProcessPoolExecutor(workers, mp_context=context) as pool:
-        for i, x in zip(order, pool.map(_states_of, [jobs[i] for i in order])):
+        for i, x in enumerate(pool.map(_states_of, jobs)):
             k, c = jobs[i]
             out[k][i % len(cases)] = runs[k].response(c, x)
     return out  # type: ignore[return-value]
+
+
+def _states(runs: list[_ProfileRun], k: int, case: MisalignedPeg) -> np.ndarray:
+    """Profile k's states for the case; a failure says which profile (`SimulationError.profile`,
+    its index), so that a caller can name it."""
+    try:
+        return runs[k].states(case)
+    except SimulationError as exc:
+        exc.profile = k
+        raise
 
 
 class _ProfileRun:
@@ -407,7 +416,6 @@ class _ProfileRun:
         spacing = float(np.min(np.diff(t))) if len(t) > 1 else end
         dt = report_dt or min(spacing / 10.0, 2e-6)
         self.grid = np.unique(np.r_[np.arange(t[0], end, dt), t[(t > t[0]) & (t < end)], end])
-        self.span = float(self.grid[-1] - self.grid[0])
         self.knots, self.values = np.r_[t, max(end, t[-1]) + 1.0], np.r_[z, z[-1]]
         self.f, self.r = exact_functions(linear), robot_numbers(model)
         self.zs = np.interp(self.grid, self.knots, self.values)
@@ -468,8 +476,7 @@ def integrator_reason(exc: RuntimeError) -> str:
 
 
 def _states_of(job: tuple[int, MisalignedPeg]) -> np.ndarray:
-    k, case = job
-    return _FORKED["runs"][k].states(case)
+    return _states(_FORKED["runs"], *job)
 
 
 def _slopes(knots: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -19,4 +19,6 @@ class InfeasibleError(_OneLine, RuntimeError):
 class SimulationError(InfeasibleError):
     """An integrator that gave up on a case (CVODES: too much work, convergence failures):
     the message names the case and the integrator's reason (exit 3, as infeasible: the plan
-    cannot be judged)."""
+    cannot be judged). `profile`: which of several profiles simulated together, if known."""
+
+    profile: int | None = None   # set on the instance: pickled with it from a worker

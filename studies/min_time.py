@@ -165,11 +165,12 @@ def insertion_task(model: ScaraModel, task: Task, cases: list[Case]) -> Insertio
 def validate(insertion: InsertionTask, task: Task, profiles: list[SampledProfile],
              say: Progress) -> dict[str, ContactValidation]:
     """Every reported profile under the compliant contact, judged by the safety rule."""
-    from ocp.contact_plan.validation import validate_in_contact
+    from ocp.contact_plan.validation import simulate_together, validate_in_contact
 
     say(f"contact validation: every profile through the whole hole "
         f"(k_c = {insertion.law.stiffness:.3g} N/m, clearance {task.clearance * 1e6:g} µm), "
         "judged by the safety rule")
+    simulate_together(insertion, profiles)
     return {p.name: validate_in_contact(insertion, p) for p in profiles}
 
 

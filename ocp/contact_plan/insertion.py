@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from models.contact import ContactLaw, ContactResponse, LoadLimits, simulate_contacts
+from models.errors import SimulationError
 from models.scara import ScaraModel
 from ocp.contact_plan.moves import in_hole_move
 from ocp.contact_plan.safety import SafetyRule, Verdict
@@ -94,10 +95,16 @@ class InsertionTask:
 
     def simulate_all(self, profiles: list[tuple[np.ndarray, np.ndarray]]) -> None:
         """The full simulations of several profiles (as `responses`, and kept), their cases
-        sharing the processes at once."""
-        todo = list({t.tobytes() + z.tobytes(): (t, z) for t, z in profiles
-                     if (t.tobytes() + z.tobytes(), True) not in self._simulated}.values())
-        self._simulate_many(todo, horizon=True)
+        sharing the processes at once. A SimulationError's `profile` is the index of the
+        failing one in `profiles`."""
+        keys = [t.tobytes() + z.tobytes() for t, z in profiles]
+        todo = [i for i, k in enumerate(keys)
+                if (k, True) not in self._simulated and k not in keys[:i]]
+        try:
+            self._simulate_many([profiles[i] for i in todo], horizon=True)
+        except SimulationError as exc:
+            exc.profile = None if exc.profile is None else todo[exc.profile]
+            raise
 
     def _simulate(self, t: np.ndarray, z: np.ndarray, horizon: bool
                   ) -> tuple[list[ContactResponse], Verdict]:

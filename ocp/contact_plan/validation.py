@@ -98,3 +98,16 @@ def validate_in_contact(task: InsertionTask, profile: SampledProfile) -> Contact
         # the case is named below; which profile failed is known only here
         raise SimulationError(f"validating profile {profile.name!r} in the whole hole: "
                               f"{exc}") from None
+
+
+def simulate_together(task: InsertionTask, profiles: list[SampledProfile]) -> None:
+    """The profiles' simulations for `validate_in_contact`, every profile's cases sharing
+    the processes at once (kept by the task)."""
+    strategies = [stop_and_cross_strategy(task, p) for p in profiles]
+    try:
+        task.simulate_all([(s.t, s.z) for s in strategies])
+    except SimulationError as exc:
+        if exc.profile is None:
+            raise
+        raise SimulationError(f"validating profile {profiles[exc.profile].name!r} in the "
+                              f"whole hole: {exc}") from None
