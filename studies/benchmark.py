@@ -319,7 +319,8 @@ def cycle_benchmark(repeats: int, say: Progress) -> int:
     print(f"the contact-consistent plan, default task, {os.cpu_count()}-core machine; medians "
           f"of {repeats} run(s)")
     for name, values in rows.items():
-        print(f"  {name:<48} {np.median(values):10.2f}")
+        print(f"  {name:<48} {np.median(values):10.2f}   (runs: "
+              + ", ".join(f"{v:.2f}" for v in values) + ")")
     return 0
 
 
