@@ -271,7 +271,7 @@ def _solve_alone(item: tuple[int, np.ndarray]) -> dict:
         if same_coarse_answers([*coarse, first.solution.x])[-1] < len(coarse):
             continue      # the same coarse optimum as a profile before: the same answer
         coarse.append(first.solution.x)
-        later, s = last_stages(ocps, first)
+        later, _ = last_stages(ocps, first)
         solution = later or first.solution
         x = solution.x
         last = ocps[-1]
