@@ -225,7 +225,9 @@ def print_cycle_table(section: dict) -> None:
           f"{section['assumptions']['safety_rule']}")
     opt = section["contact_optimum"]
     print(f"contact optimum: {opt['method']}; {opt['solve_s']:.1f} s; starts: " + "; ".join(
-        f"{r['start']}: {r['cycle_s'] * 1e3:.2f} ms ({r['verdict']})" for r in opt["starts"])
+        f"{r['start']}: {r['cycle_s'] * 1e3:.2f} ms ({r['verdict']}"
+        + ("" if r.get("refined_with", r["start"]) == r["start"] else
+           f", refined with {r['refined_with']}") + ")" for r in opt["starts"])
         + f"; spread of the verified answers {opt['spread_of_verified_answers']:.2%}")
     ref = opt.get("reference")
     if ref:

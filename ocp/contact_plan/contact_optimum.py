@@ -91,7 +91,9 @@ class ContactOptimum:
     def report(self) -> dict:
         return {"method": "direct single shooting through the compiled stepper, SQP (qpOASES) with "
                           "exact first derivatives, load rows as path constraints, the energy "
-                          "bound at the chamfer's end as a constraint; every start verified",
+                          "bound at the chamfer's end as a constraint; every start's answer "
+                          "verified (starts that reach the same coarse optimum share its "
+                          "refinement and verdict)",
                 "crossing_s": float(self.strategy.crossing_s),
                 "cycle_s": float(self.strategy.cycle_s),
                 "contact_speed_m_s": float(self.strategy.contact_speed),
@@ -239,8 +241,11 @@ def contact_optimum(task: InsertionTask, start: Strategy, others: list[Strategy]
                                           workers)))
     runs = [_run(c, fine[j], coarse[j].start) for c, j in zip(coarse, same)]
     for r in runs:
+        shared = "" if r.report["refined_with"] == r.start else \
+            f" (the coarse optimum of {r.report['refined_with']}, refined once)"
         say(f"  from {r.start}: {r.report['status']}, {r.report['iterations']} iterations, "
-            f"cycle {r.report['cycle_s'] * 1e3:.2f} ms, {r.verdict.status if r.verdict else '-'}")
+            f"cycle {r.report['cycle_s'] * 1e3:.2f} ms, {r.verdict.status if r.verdict else '-'}"
+            + shared)
     safe = [r for r in runs if r.safe]
     if not safe:
         reasons = "; ".join(f"{r.start}: {r.verdict.status if r.verdict else r.report['status']}"
