@@ -333,6 +333,37 @@ def test_robust_plan_hands_out_a_plan_the_exact_simulation_finds_safe_where_the_
     assert exact_check(one, task, first_worst, robust.strategy).cases[0].status == "safe"
 
 
+def test_robust_plan_climbs_the_plan_only_where_that_could_change_the_hand_out(
+        model, task, cases, insertion, monkeypatch):
+    """The eight cases' optimum leaves two verified answers (170.14 and 171.49 ms); under the
+    faster one a sample of the box is already far over the allowable, so its climbs are
+    skipped once the other answer's first slower step is known to be faster: the plan
+    handed out and every step after the first are those of the search that climbs the
+    plan too (smaller searches than the command's)."""
+    import ocp.contact_plan.robustness as robustness
+    from ocp.contact_plan.recommended import recommended_plan
+
+    b = plan_baseline(model, cases)
+    plan = recommended_plan(insertion, b, reference=False)
+    assert len({round(r.strategy.cycle_s, 9) for r in plan.optimum.runs if r.safe}) >= 2
+    box = MisalignmentBox.of(task)
+    # searches smaller than the command's: the played-slower steps reach the box's
+    # allowable only after seven of them
+    kw = {"samples": 8, "starts": 1, "evaluations": 12, "steps": 12}
+    lazy, lazy_found, lazy_taken = robust_plan(insertion, task, b, plan, box, **kw)
+    assert lazy_taken[0].get("searched", "").startswith("samples only")
+    # the same, with the plan's search always finished first
+    monkeypatch.setattr(robustness.BoxSamples, "worst_ratio", property(lambda self: min(
+        1.0, float(self.stacked.ratio.max()))))
+    eager, eager_found, eager_taken = robust_plan(insertion, task, b, plan, box, **kw)
+    assert "searched" not in eager_taken[0]
+    assert eager_taken[0]["worst_ratio"] >= lazy_taken[0]["worst_ratio"] > 1.0
+    assert lazy.strategy.cycle_s == eager.strategy.cycle_s
+    np.testing.assert_array_equal(lazy.z, eager.z)
+    assert lazy_taken[1:] == eager_taken[1:]
+    assert lazy_found.summary() == eager_found.summary()
+
+
 def test_robust_plan_refuses_cases_shallower_than_the_box(model, task, cases, insertion,
                                                           fast):
     """A plan for case b alone speeds up once b is through, while deeper points of the box

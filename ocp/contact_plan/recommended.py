@@ -33,8 +33,10 @@ from ocp.contact_plan.moves import approach_profile, approach_time
 from ocp.contact_plan.robustness import (
     REFINE_EVALUATIONS,
     REFINE_STARTS,
+    BoxSamples,
     ContactChecker,
     ContactSearch,
+    sample_box,
     search_contact,
 )
 from ocp.contact_plan.safety import Verdict
@@ -223,27 +225,49 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
                          f"{deepest.chamfer_end * 1e6:.3f} µm): a plan for them speeds up while "
                          f"it is still on the chamfer; add it as a case, or --cases-only")
 
-    def search(s: Strategy) -> ContactSearch:
+    def search(s: Strategy, sampled: BoxSamples | None = None) -> ContactSearch:
         return search_contact(ContactChecker(task, problem, s), box, s.name, samples,
-                              starts=starts, evaluations=evaluations)
+                              starts=starts, evaluations=evaluations, sampled=sampled)
 
     say(f"the misalignment box against the recommended plan: {samples} Sobol points and "
         f"climbs")
-    found = search(plan.strategy)
+    others = _other_answers(plan)
+    sampled = sample_box(ContactChecker(task, problem, plan.strategy), box, plan.strategy.name,
+                         samples)
+    # a sample already over the allowable rules the plan out as it is; its climbs can only
+    # raise its worst ratio, and with it slow its first slower step, so where there are other
+    # answers they are searched first and the plan's climbs run only if that step could
+    # still be the fastest (the samples' worst bounds it below)
+    found: ContactSearch | None = \
+        search(plan.strategy, sampled) if sampled.worst_ratio <= 1.0 or not others else None
     taken = [{"family": "as planned", "plan": plan.strategy.name,
               "cycle_s": float(plan.strategy.cycle_s), "verdict": plan.verdict.status,
-              "worst_ratio": found.worst_ratio, "exceed": found.exceed}]
-    if found.safe:
+              "worst_ratio": sampled.worst_ratio if found is None else found.worst_ratio,
+              "exceed": int(np.sum(sampled.stacked.ratio[
+                  sampled.n_cases:sampled.n_cases + sampled.n_samples] > 1.0))}]
+    if found is None:
+        taken[0]["searched"] = "samples only (its climbs could not change the plan handed out)"
+    elif found.safe:
         taken[0]["handed_out"] = True
         return replace(plan, box=found.summary()), found, taken
-    first = found.worst_ratio
+
+    def plan_found() -> ContactSearch:
+        """The plan's search, its climbs run on first need."""
+        nonlocal found
+        if found is None:
+            found = search(plan.strategy, sampled)
+            taken[0].pop("searched")
+            taken[0].update(worst_ratio=found.worst_ratio, exceed=found.exceed)
+        return found
+
+    at_least = max(sampled.worst_ratio, 1.0) / (1.0 - ROBUST_MARGIN)   # ≤ its _step_factor
     # slowed from the plan as optimised (not as resampled): each step is resampled anew
     base = plan.optimum.strategy if plan.optimum is not None else plan.strategy
     base_found = found
     # the optimiser's other verified answers (other local optima) can be more robust: each is
     # searched too, and the one whose first slower step would be fastest is played slower
     best: tuple[Strategy, Verdict, ContactSearch, str] | None = None
-    for run in _other_answers(plan):
+    for run in others:
         other, verdict = run.strategy, run.verdict
         s = other
         if plan.servo_hz is not None:
@@ -261,9 +285,17 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
             if best is None or s.cycle_s < best[0].cycle_s:
                 best = (s, verdict, other_found, "another verified answer")
                 _hand_out_last(taken)
-        elif _first_step(task, other, other_found).cycle_s < \
-                _first_step(task, base, base_found).cycle_s:
+            continue
+        step = _first_step(task, other, other_found).cycle_s
+        if base_found is None:     # the plan's search unfinished: is its bound enough?
+            if step < slowed(task, base, at_least).cycle_s:
+                base, base_found = other, other_found
+                continue
+            base_found = plan_found()
+        if step < _first_step(task, base, base_found).cycle_s:
             base, base_found = other, other_found
+    if base_found is None:
+        base_found = plan_found()
     families = {
         "the plan played slower": (1.0, lambda x: slowed(task, base, x), 1),
         "the paper's strategy made safe, capped lower": (
@@ -272,6 +304,13 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
     }
     for family, (x, make, sense) in families.items():
         last = base_found if family == "the plan played slower" else found
+        if last is None:          # the paper's first step from the plan's worst ratio:
+            low = make(x * at_least ** sense)    # as fast as that step can be
+            if plan.servo_hz is not None:
+                low = resample(task, low, plan.servo_hz)
+            if best is not None and low.cycle_s >= best[0].cycle_s:
+                continue
+            last = plan_found()
         for _ in range(steps):
             x = x * _step_factor(last) ** sense
             s = make(x)
@@ -290,10 +329,12 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
                 _hand_out_last(taken)
                 best = (s, verdict, last, family)
                 break
+    first = taken[0]["worst_ratio"]
+    reaches = f"{first:.3f}" if found is not None else f"at least {first:.3f} (its samples)"
     if best is None:
         raise InfeasibleError(
             f"recommended plan: none found safe over the misalignment box: the optimum of the "
-            f"task's cases reaches {first:.3f} of the allowable there, and neither it played "
+            f"task's cases reaches {reaches} of the allowable there, and neither it played "
             f"slower nor the paper's strategy made safe with a lower cap gets within it in "
             f"{steps} steps")
     s, verdict, found, family = best
@@ -304,7 +345,7 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
             and base is not plan.optimum.strategy:
         origin = f", from the optimiser's other verified answer of {base.cycle_s * 1e3:.2f} ms"
     basis = (f"{family} ({s.name}{origin}) to be safe over the misalignment box; the optimum "
-             f"of the task's cases, {plan.strategy.cycle_s * 1e3:.2f} ms, reaches {first:.3f} "
+             f"of the task's cases, {plan.strategy.cycle_s * 1e3:.2f} ms, reaches {reaches} "
              f"of the allowable there")
     robust = Recommendation(s, verdict, plan.optimum, plan.paper_safe, plan.cap, t, z,
                             plan.servo_hz, basis, found.summary())

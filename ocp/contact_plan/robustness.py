@@ -400,28 +400,59 @@ def _climbs_in_worker(starts: np.ndarray, evaluations: int) -> list[tuple[np.nda
     return climbs_together(_WORKER["checker"], _WORKER["box"], starts, evaluations)
 
 
-def search_contact(checker: ContactChecker, box: MisalignmentBox, plan: str = "",
-                   samples: int = SAMPLES, seed: int = SEED, starts: int = REFINE_STARTS,
-                   evaluations: int = REFINE_EVALUATIONS, exact: bool = True,
-                   points: np.ndarray | None = None, lattice_starts: bool = True
-                   ) -> ContactSearch:
-    """Steps 1–3 of the module docstring (`points` instead of the Sobol ones, if given;
-    `exact`: the final check by the exact simulation; `lattice_starts`: the box's 26 lattice
-    points are evaluated too, and the worst of them and the task's cases starts one more
-    climb; they are not counted among the samples)."""
+@dataclass
+class BoxSamples:
+    """The first step of a search: the task's cases, the samples and the box's lattice
+    through the stepper, against one strategy (`search_contact` goes on from here)."""
+
+    checker: ContactChecker
+    box: MisalignmentBox
+    plan: str
+    stacked: Peaks               # the cases, then the samples, then the lattice points
+    n_cases: int
+    n_samples: int
+
+    @property
+    def worst_ratio(self) -> float:
+        """The worst of every point judged so far: a lower bound of the search's worst."""
+        return float(self.stacked.ratio.max())
+
+
+def sample_box(checker: ContactChecker, box: MisalignmentBox, plan: str = "",
+               samples: int = SAMPLES, seed: int = SEED, points: np.ndarray | None = None,
+               lattice_starts: bool = True) -> BoxSamples:
+    """Step 1 of the module docstring (`points` instead of the Sobol ones, if given;
+    `lattice_starts`: the box's 26 lattice points too, not counted among the samples)."""
     task = checker.task
     pts = sobol_points(box, samples, seed) if points is None else np.atleast_2d(points)
-    n, m = len(task.cases), len(pts)
     lattice = grid_points(box, 3, 3, 3)
     lattice = lattice[np.any(lattice != 0.0, axis=1)] if lattice_starts else lattice[:0]
     stacked = checker.peaks(np.vstack([[signed(c) for c in task.cases], pts, lattice]))
-    own, sampled = stacked.take(slice(0, n)), stacked.take(slice(n, n + m))
+    return BoxSamples(checker, box, plan, stacked, len(task.cases), len(pts))
+
+
+def search_contact(checker: ContactChecker, box: MisalignmentBox, plan: str = "",
+                   samples: int = SAMPLES, seed: int = SEED, starts: int = REFINE_STARTS,
+                   evaluations: int = REFINE_EVALUATIONS, exact: bool = True,
+                   points: np.ndarray | None = None, lattice_starts: bool = True,
+                   sampled: BoxSamples | None = None) -> ContactSearch:
+    """Steps 1–3 of the module docstring (`points` instead of the Sobol ones, if given;
+    `exact`: the final check by the exact simulation; `lattice_starts`: the box's 26 lattice
+    points are evaluated too, and the worst of them and the task's cases starts one more
+    climb; they are not counted among the samples). `sampled`: step 1 done already
+    (`sample_box`, its checker, box and points are used)."""
+    if sampled is None:
+        sampled = sample_box(checker, box, plan, samples, seed, points, lattice_starts)
+    checker, box, stacked = sampled.checker, sampled.box, sampled.stacked
+    task = checker.task
+    n, m = sampled.n_cases, sampled.n_samples
+    own, drawn = stacked.take(slice(0, n)), stacked.take(slice(n, n + m))
     # climbs start from the `starts` worst samples and from the worst of the task's cases and
     # the box's lattice of corners, edge mid-points and face centres
     k = int(np.argmax(stacked.ratio))
     worst = stacked.take([k])
     others = np.r_[np.arange(n), np.arange(n + m, len(stacked.ratio))]
-    chosen = list(n + np.argsort(-sampled.ratio)[:starts])
+    chosen = list(n + np.argsort(-drawn.ratio)[:starts])
     if starts and len(others):
         chosen.append(int(others[np.argmax(stacked.ratio[others])]))
     climbs = []
@@ -434,7 +465,7 @@ def search_contact(checker: ContactChecker, box: MisalignmentBox, plan: str = ""
             worst = checker.peaks(p[None])
     verdict = exact_check(task, checker.problem, worst.points[0], checker.strategy) if exact \
         else None
-    return ContactSearch(plan, box, row_names(task.limits.mode), sampled, own,
+    return ContactSearch(sampled.plan, box, row_names(task.limits.mode), drawn, own,
                          [c.name for c in task.cases], worst, climbs, verdict,
                          checker.evaluations)
 
