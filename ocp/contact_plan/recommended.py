@@ -13,8 +13,10 @@ optimiser's other verified answers (other local optima) are searched too (one sa
 a candidate as it is), the one whose first slower step is fastest is played slower, and the
 paper's strategy made safe is capped lower, each stepped by the worst ratio found until the
 search finds nothing over the allowable, and the fastest candidate is handed out instead; if
-none gets there, nothing is. The search samples and climbs: it
-finds the worst points it can, it does not prove there are none.
+none gets there, nothing is. The plan's own climbs are skipped where its samples already
+decide (over the allowable, and its first slower step slower than another answer's). The
+search samples and climbs: it finds the worst points it can, it does not prove there are
+none.
 """
 
 from __future__ import annotations
