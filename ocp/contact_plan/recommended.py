@@ -228,8 +228,10 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
                          f"it is still on the chamfer; add it as a case, or --cases-only")
 
     def search(s: Strategy, sampled: BoxSamples | None = None) -> ContactSearch:
-        return search_contact(ContactChecker(task, problem, s), box, s.name, samples,
-                              starts=starts, evaluations=evaluations, sampled=sampled)
+        """The box against s, or the search that `sampled` began (its checker) finished."""
+        checker = sampled.checker if sampled is not None else ContactChecker(task, problem, s)
+        return search_contact(checker, box, s.name, samples, starts=starts,
+                              evaluations=evaluations, sampled=sampled)
 
     say(f"the misalignment box against the recommended plan: {samples} Sobol points and "
         f"climbs")
@@ -244,9 +246,8 @@ def robust_plan(task: InsertionTask, problem: Task, baseline: Baseline,
         search(plan.strategy, sampled) if sampled.worst_ratio <= 1.0 or not others else None
     taken = [{"family": "as planned", "plan": plan.strategy.name,
               "cycle_s": float(plan.strategy.cycle_s), "verdict": plan.verdict.status,
-              "worst_ratio": sampled.worst_ratio if found is None else found.worst_ratio,
-              "exceed": int(np.sum(sampled.stacked.ratio[
-                  sampled.n_cases:sampled.n_cases + sampled.n_samples] > 1.0))}]
+              "worst_ratio": (sampled if found is None else found).worst_ratio,
+              "exceed": sampled.exceed}]
     if found is None:
         taken[0]["searched"] = "samples only (its climbs could not change the plan handed out)"
     elif found.safe:

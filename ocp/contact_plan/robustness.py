@@ -417,6 +417,20 @@ class BoxSamples:
         """The worst of every point judged so far: a lower bound of the search's worst."""
         return float(self.stacked.ratio.max())
 
+    @property
+    def own(self) -> Peaks:
+        return self.stacked.take(slice(0, self.n_cases))
+
+    @property
+    def drawn(self) -> Peaks:
+        """The samples alone."""
+        return self.stacked.take(slice(self.n_cases, self.n_cases + self.n_samples))
+
+    @property
+    def exceed(self) -> int:
+        """Samples over the allowable (`ContactSearch.exceed`: the climbs add none)."""
+        return int(np.sum(self.drawn.ratio > 1.0))
+
 
 def sample_box(checker: ContactChecker, box: MisalignmentBox, plan: str = "",
                samples: int = SAMPLES, seed: int = SEED, points: np.ndarray | None = None,
@@ -446,7 +460,7 @@ def search_contact(checker: ContactChecker, box: MisalignmentBox, plan: str = ""
     checker, box, stacked = sampled.checker, sampled.box, sampled.stacked
     task = checker.task
     n, m = sampled.n_cases, sampled.n_samples
-    own, drawn = stacked.take(slice(0, n)), stacked.take(slice(n, n + m))
+    own, drawn = sampled.own, sampled.drawn
     # climbs start from the `starts` worst samples and from the worst of the task's cases and
     # the box's lattice of corners, edge mid-points and face centres
     k = int(np.argmax(stacked.ratio))
