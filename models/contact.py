@@ -56,6 +56,9 @@ from models.simulation import state_scale
 V_SLIP = 1e-4          # m/s: the sliding speed over which the friction force changes sign
 EDGE_RADIUS = 5e-7     # m of z over which the chamfer's lower edge is rounded into the wall
 CONTACT_RELTOL = 1e-9  # the exact simulation's relative tolerance on scaled states
+CONTACT_METHOD = "adams"  # Adams-Moulton with Newton iterations: the arm in contact rings at
+                          # 709 Hz and is not stiff at the steps that mode needs; Adams' higher
+                          # orders take half BDF's steps, as accurate (MODEL.md §11)
 SIDES = ("x+", "x-", "y+", "y-")   # (direction, σ): σ = + toward the misalignment
 _SIDE_AXES = ((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))
 
@@ -433,7 +436,7 @@ class _ProfileRun:
         dae = {"t": self.tau, "x": self.X,
                "ode": self.f.ode(S * self.X, self.u, ca.DM(p), ca.DM(self.r)) / S}
         options = {"reltol": self.reltol, "abstol": 1e-13 * self.reltol / 1e-11,
-                   "max_num_steps": 10**7}
+                   "max_num_steps": 10**7, "linear_multistep_method": CONTACT_METHOD}
         sim = ca.integrator(f"contact_{c.name}", "cvodes", dae, grid[0], list(grid[1:]), options)
         x0 = ca.MX.sym("x0", 6)
         # called on numpy memory: the states of every report time (six per 2 µs) would

@@ -12,7 +12,7 @@ from models.errors import InputError
 from models.simulation import step_response
 from models.wall_bound import WallBoundProblem, bounds
 from ocp.contact_plan.insertion import InsertionTask
-from ocp.contact_plan.strategies import constant_speed_strategy
+from ocp.contact_plan.strategies import constant_speed_strategy, stop_and_cross_strategy
 from ocp.problem.cases import build_cases
 from ocp.problem.task import contact_law, load_limits, load_task
 from ocp.rigid_plan.baseline import plan_baseline
@@ -46,6 +46,31 @@ def test_deflection_converges_to_the_rigid_solution_like_one_over_k(model, case_
     assert err[1e8] < 0.02 * case.misalignment[0]          # within 1 µm of the rigid motion
     assert err[1e8] / err[1e7] == pytest.approx(0.1, rel=0.1)
     assert pen[1e8] / pen[1e7] == pytest.approx(0.1, rel=0.1)
+
+
+
+def test_the_exact_simulation_agrees_with_a_second_method(model, monkeypatch):
+    """Case a under the paper's strategy (stop, min-curve, the in-hole move to the depth),
+    over the insertion and the settle horizon, where the hand rings between the walls: the
+    exact simulation (CVODES, Adams-Moulton at reltol 1e-9) against CVODES's other multistep
+    method (BDF) a hundred times tighter. Every side's peak normal force agrees to 2e-5 of
+    the largest (measured 5.4e-6; BDF at 1e-9 itself 8.9e-6, Adams at 1e-8 4.6e-5)."""
+    import models.contact as contact
+
+    task = load_task()
+    cases = build_cases(task)
+    insertion = InsertionTask.of(model, task, cases)
+    s = stop_and_cross_strategy(insertion, plan_baseline(model, cases).min_curve)
+
+    def peaks(reltol: float) -> np.ndarray:
+        r = simulate_contact(model, cases[:1], contact_law(task), load_limits(task), s.t, s.z,
+                             settle=insertion.rule.horizon, reltol=reltol)[0]
+        return np.abs(r.normal).max(axis=0)
+
+    adams = peaks(contact.CONTACT_RELTOL)
+    monkeypatch.setattr(contact, "CONTACT_METHOD", "bdf")
+    bdf = peaks(contact.CONTACT_RELTOL / 100)
+    assert np.abs(adams - bdf).max() < 2e-5 * bdf.max()
 
 
 @pytest.mark.parametrize("mu", [0.0, 0.2])
