@@ -360,10 +360,9 @@ def simulate_contact(model: ScaraModel, cases: list[MisalignedPeg], law: Contact
 
     Each case is integrated on its own by CVODES (Adams-Moulton, `CONTACT_METHOD`) with the
     profile inside the right-hand side as a linear interpolant, so nothing restarts at the
-    samples. The law is
-    continuous (a corner's force starts from zero, the moment passes through alignment
-    linearly, the edge is rounded): its switches are kinks, which the error control resolves
-    by shortening its steps across them to the tolerance."""
+    samples. The law is continuous (a corner's force starts from zero, the moment passes
+    through alignment linearly, the edge is rounded): its switches are kinks, which the
+    error control resolves by shortening its steps across them to the tolerance."""
     return simulate_contacts(model, cases, law, limits, [(t, z, until)], settle, report_dt,
                              linear, reltol, workers)[0]
 
