@@ -58,9 +58,10 @@ class StrategyComparison:
 def compare_strategies(task: InsertionTask, b: Baseline, rigid: Callable[[], MinTimeResult],
                        say=lambda s: None, reference: bool = True) -> StrategyComparison:
     """The five strategies of the module docstring, each judged by the safety rule. `rigid`
-    gives the rigid optimum: it is called (solved, say) while the two heuristics' searches
-    run in forked processes. `reference`: each case's own optimum beside the contact
-    optimum (else `StrategyComparison.add_references` later)."""
+    gives the rigid optimum: it is called (solved, say), and the paper's strategy as
+    published and the rigid optimum are simulated, while the two heuristics' searches run in
+    forked processes. `reference`: each case's own optimum beside the contact optimum (else
+    `StrategyComparison.add_references` later)."""
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
     stepper = ContactStepper(task.model, task.cases, task.law, task.limits)
@@ -69,12 +70,9 @@ def compare_strategies(task: InsertionTask, b: Baseline, rigid: Callable[[], Min
     say("constant speed and the paper's strategy: the largest safe speed and the largest safe "
         "cap on the min-curve's speed (Brent's method on the fast simulation), side by side")
     t0 = time.perf_counter()
-    constant, paper_safe, cap, rigid_result = safe_heuristics(task, b, stepper, rigid)
+    constant, paper_safe, cap, (paper, unsafe) = safe_heuristics(
+        task, b, stepper, lambda: published_strategies(task, b, rigid))
     timing["heuristic_searches_s"] = time.perf_counter() - t0
-    paper = stop_and_cross_strategy(task, b.min_curve)
-    paper.name = "paper, as published (min-curve)"
-    unsafe = stop_and_cross_strategy(task, rigid_result.profile)
-    unsafe.name = "rigid optimum (min-time NLP)"
     say(f"contact-consistent optimum: {len(task.cases)} cases in the loop, from the paper's "
         "made safe")
     optimum = contact_optimum(task, paper_safe, [constant], say=say, reference=reference)
@@ -117,6 +115,19 @@ def compare_strategies(task: InsertionTask, b: Baseline, rigid: Callable[[], Min
         "timing_s": timing,
     }
     return StrategyComparison(summary, [s for s, _ in strategies], task, optimum)
+
+
+def published_strategies(task: InsertionTask, b: Baseline, rigid: Callable[[], MinTimeResult]
+                         ) -> tuple[Strategy, Strategy]:
+    """The paper's strategy as published and the rigid optimum (solved by `rigid`), each
+    through its full exact simulation (kept in `task`): neither depends on the heuristics'
+    searches, which leave a core idle once the faster of them is done."""
+    paper = stop_and_cross_strategy(task, b.min_curve)
+    paper.name = "paper, as published (min-curve)"
+    unsafe = stop_and_cross_strategy(task, rigid().profile)
+    unsafe.name = "rigid optimum (min-time NLP)"
+    task.simulate_all([(paper.t, paper.z), (unsafe.t, unsafe.z)])
+    return paper, unsafe
 
 
 def safe_heuristics(task: InsertionTask, b: Baseline, stepper: ContactStepper,
