@@ -124,6 +124,42 @@ def test_a_contact_simulation_that_fails_mid_validation_is_one_line_exit_3_nothi
     assert [p.name for p in out.iterdir()] == ["earlier.txt"]
 
 
+def test_a_strategy_whose_simulation_fails_is_named_with_its_case(tmp_path, monkeypatch,
+                                                                  model):
+    """Two constant-speed strategies through the exact contact at once, the second one's
+    case b given a CVODES that may take only 3 steps: the error names that strategy and
+    that case (CV_TOO_MUCH_WORK), not only the case."""
+    from models.errors import SimulationError
+    from ocp.contact_plan.comparison import simulate_strategies
+    from ocp.contact_plan.insertion import InsertionTask
+    from ocp.contact_plan.strategies import constant_speed_strategy
+    from ocp.problem.cases import build_cases
+    from ocp.problem.task import load_task
+
+    real = casadi.integrator
+    log = tmp_path / "integrators.log"    # the cases run in forked processes: count on disk
+
+    def integrator(name, plugin, *args):
+        with log.open("a") as fh:
+            fh.write(name + "\n")
+        if name == "contact_b" and log.read_text().split().count(name) == 2:
+            dae, t0, grid, options = args
+            return real(name, plugin, dae, t0, grid, {**options, "max_num_steps": 3})
+        return real(name, plugin, *args)
+
+    monkeypatch.setattr(casadi, "integrator", integrator)
+    task = load_task(**{"cases": TWO_CASES["cases"]})
+    insertion = InsertionTask.of(model, task, build_cases(task))
+    insertion.workers = 1    # the cases in turn: a, b of the first strategy, then a, b
+    slow, fast = (constant_speed_strategy(insertion, v) for v in (0.5e-3, 0.9e-3))
+    slow.name, fast.name = "slow", "fast"
+    with pytest.raises(SimulationError) as raised:
+        simulate_strategies(insertion, [slow, fast])
+    message = str(raised.value)
+    assert message.startswith("simulating the strategy 'fast' through the exact contact")
+    assert "case b" in message and "CV_TOO_MUCH_WORK" in message
+
+
 def _write(path: Path, text: str) -> None:
     path.write_text(text)
 

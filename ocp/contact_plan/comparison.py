@@ -16,6 +16,7 @@ from typing import TypeVar
 
 from models.contact import ContactResponse
 from models.contact_stepper import ContactStepper
+from models.errors import SimulationError
 from ocp.contact_plan.contact_optimum import ContactOptimum, contact_optimum
 from ocp.contact_plan.forked import Forked
 from ocp.contact_plan.insertion import InsertionTask
@@ -84,7 +85,7 @@ def compare_strategies(task: InsertionTask, b: Baseline, rigid: Callable[[], Min
                   (unsafe, "rigid optimum"), (optimum.strategy, "contact optimum")]
     names = [c.name for c in task.cases]
     # the full simulations (the figures and the later peaks), every strategy's cases at once
-    task.simulate_all([(s.t, s.z) for s, _ in strategies])
+    simulate_strategies(task, [s for s, _ in strategies])
     rows = [strategy_row(s, task.verdict(s.t, s.z), kind, names) for s, kind in strategies]
     timing["verification_s"] = time.perf_counter() - t0
     paper_cycle = rows[2]["cycle_s"]
@@ -126,8 +127,20 @@ def published_strategies(task: InsertionTask, b: Baseline, rigid: Callable[[], M
     paper.name = "paper, as published (min-curve)"
     unsafe = stop_and_cross_strategy(task, rigid().profile)
     unsafe.name = "rigid optimum (min-time NLP)"
-    task.simulate_all([(paper.t, paper.z), (unsafe.t, unsafe.z)])
+    simulate_strategies(task, [paper, unsafe])
     return paper, unsafe
+
+
+def simulate_strategies(task: InsertionTask, strategies: list[Strategy]) -> None:
+    """The strategies' full exact simulations, their cases sharing the processes at once
+    (kept in `task`); a failure names the strategy as well as the case."""
+    try:
+        task.simulate_all([(s.t, s.z) for s in strategies])
+    except SimulationError as exc:
+        if exc.profile is None:
+            raise
+        raise SimulationError(f"simulating the strategy {strategies[exc.profile].name!r} "
+                              f"through the exact contact: {exc}") from None
 
 
 def safe_heuristics(task: InsertionTask, b: Baseline, stepper: ContactStepper,
