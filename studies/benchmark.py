@@ -5,6 +5,7 @@
                                 [--holes default s17 right near]
     python -m studies.benchmark --sweep [--points 100] [--repeats 1]
     python -m studies.benchmark --robustness [--repeats 3]
+    python -m studies.benchmark --cycle [--repeats 3]
 
 Side by side, in one run, for the default task and three moved holes (MODEL.md §17's at
 (−0.082, 0.490) m, and two of this benchmark's: (0.30, 0.30) m, where the optimiser beats the
@@ -25,6 +26,10 @@ and the sweep command itself in a fresh process.
 With --robustness: 256 points of the misalignment box through the contact for the paper's
 strategy made safe, with and without the compile, the rigid claim's search, and (unless
 --no-exchange) that strategy's robust plan by exchange from the eight cases.
+With --cycle: the contact-consistent plan of the default task (the heuristic starts'
+searches, the optimum from every start, with and without each case's own optimum beside it),
+then `studies.cycle` and the main command (`--cases-only`, and safe over the box) from process
+start to files written, each beside its processes' CPU time over the cores.
 A benchmark, not a test: it prints, it does not assert.
 """
 
@@ -32,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -269,11 +275,18 @@ def sweep_benchmark(points: int, repeats: int, say: Progress) -> int:
     return 0
 
 
+def children_cpu_s() -> float:
+    """User and system CPU seconds of this process's finished child processes (and theirs)."""
+    used = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return used.ru_utime + used.ru_stime
+
+
 def cycle_benchmark(repeats: int, say: Progress) -> int:
     """The contact-consistent plan: the optimum of the default task in this process (its
     parts: the heuristic starts' searches, the optimum from every start, the references), and
     `studies.cycle` and the main command with the recommended plan as subprocesses, start to
-    files written; medians of `repeats` (each is minutes, so 1 by default)."""
+    files written, each beside its CPU time (its processes') over the cores: the least wall
+    time its work can take here; medians of `repeats` (each is minutes, so 1 by default)."""
     import tempfile
 
     from models.contact_stepper import ContactStepper
@@ -311,15 +324,19 @@ def cycle_benchmark(repeats: int, say: Progress) -> int:
                                   ("studies.min_time (safe over the box) s",
                                    ["studies.min_time", "--chamfer", "45"])):
                 say(f"{name}, run {k + 1}")
-                t0 = time.perf_counter()
+                t0, used = time.perf_counter(), children_cpu_s()
                 subprocess.run([sys.executable, "-m", *command, "--quiet", "--out",
                                 str(Path(folder) / command[0])], check=True,
                                cwd=Path(__file__).resolve().parent.parent)
                 rows.setdefault(name, []).append(time.perf_counter() - t0)
+                # its processes' CPU over the cores: no schedule of this work is faster
+                rows.setdefault(f"{name[:-2]}: its CPU / {os.cpu_count()} cores s", []).append(
+                    (children_cpu_s() - used) / (os.cpu_count() or 1))
     print(f"the contact-consistent plan, default task, {os.cpu_count()}-core machine; medians "
-          f"of {repeats} run(s)")
+          f"of {repeats} run(s); a command's CPU (user and system, with its worker processes) "
+          "over the cores is the least wall time its work can take here")
     for name, values in rows.items():
-        print(f"  {name:<48} {np.median(values):10.2f}   (runs: "
+        print(f"  {name:<58} {np.median(values):10.2f}   (runs: "
               + ", ".join(f"{v:.2f}" for v in values) + ")")
     return 0
 
