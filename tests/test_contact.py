@@ -48,7 +48,6 @@ def test_deflection_converges_to_the_rigid_solution_like_one_over_k(model, case_
     assert pen[1e8] / pen[1e7] == pytest.approx(0.1, rel=0.1)
 
 
-
 def test_the_exact_simulation_agrees_with_a_second_method(model, monkeypatch):
     """Case a under the paper's strategy (stop, min-curve, the in-hole move to the depth),
     over the insertion and the settle horizon, where the hand rings between the walls: the

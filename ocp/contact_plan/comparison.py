@@ -16,7 +16,6 @@ from typing import TypeVar
 
 from models.contact import ContactResponse
 from models.contact_stepper import ContactStepper
-from models.errors import SimulationError
 from ocp.contact_plan.contact_optimum import ContactOptimum, contact_optimum
 from ocp.contact_plan.forked import Forked
 from ocp.contact_plan.insertion import InsertionTask
@@ -134,13 +133,8 @@ def published_strategies(task: InsertionTask, b: Baseline, rigid: Callable[[], M
 def simulate_strategies(task: InsertionTask, strategies: list[Strategy]) -> None:
     """The strategies' full exact simulations, their cases sharing the processes at once
     (kept in `task`); a failure names the strategy as well as the case."""
-    try:
-        task.simulate_all([(s.t, s.z) for s in strategies])
-    except SimulationError as exc:
-        if exc.profile is None:
-            raise
-        raise SimulationError(f"simulating the strategy {strategies[exc.profile].name!r} "
-                              f"through the exact contact: {exc}") from None
+    task.simulate_all([(s.t, s.z) for s in strategies], [s.name for s in strategies],
+                      "simulating the strategy {!r} through the exact contact")
 
 
 def safe_heuristics(task: InsertionTask, b: Baseline, stepper: ContactStepper,

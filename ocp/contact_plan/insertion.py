@@ -93,18 +93,24 @@ class InsertionTask:
             return self._simulated[(key, True)][1]
         return self._simulate(t, z, horizon=False)[1]
 
-    def simulate_all(self, profiles: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    def simulate_all(self, profiles: list[tuple[np.ndarray, np.ndarray]],
+                     names: list[str] | None = None, doing: str = "{!r}") -> None:
         """The full simulations of several profiles (as `responses`, and kept), their cases
         sharing the processes at once. A SimulationError's `profile` is the index of the
-        failing one in `profiles`."""
+        failing one in `profiles`; with `names`, its message starts with `doing` formatted
+        with the failing profile's name (the case is named after it)."""
         keys = [t.tobytes() + z.tobytes() for t, z in profiles]
         todo = [i for i, k in enumerate(keys)
                 if (k, True) not in self._simulated and k not in keys[:i]]
         try:
             self._simulate_many([profiles[i] for i in todo], horizon=True)
         except SimulationError as exc:
-            exc.profile = None if exc.profile is None else todo[exc.profile]
-            raise
+            if exc.profile is None:
+                raise
+            exc.profile = todo[exc.profile]
+            if names is None:
+                raise
+            raise SimulationError(f"{doing.format(names[exc.profile])}: {exc}") from None
 
     def _simulate(self, t: np.ndarray, z: np.ndarray, horizon: bool
                   ) -> tuple[list[ContactResponse], Verdict]:

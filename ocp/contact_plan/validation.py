@@ -104,10 +104,5 @@ def simulate_together(task: InsertionTask, profiles: list[SampledProfile]) -> No
     """The profiles' simulations for `validate_in_contact`, every profile's cases sharing
     the processes at once (kept by the task)."""
     strategies = [stop_and_cross_strategy(task, p) for p in profiles]
-    try:
-        task.simulate_all([(s.t, s.z) for s in strategies])
-    except SimulationError as exc:
-        if exc.profile is None:
-            raise
-        raise SimulationError(f"validating profile {profiles[exc.profile].name!r} in the "
-                              f"whole hole: {exc}") from None
+    task.simulate_all([(s.t, s.z) for s in strategies], [p.name for p in profiles],
+                      "validating profile {!r} in the whole hole")
