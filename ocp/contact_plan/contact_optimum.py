@@ -261,8 +261,9 @@ def contact_optimum(task: InsertionTask, start: Strategy, others: list[Strategy]
 
 def _solve_alone(item: tuple[int, np.ndarray]) -> dict:
     """Case i alone (in a worker process): its own optimum as the NLP finds it, in the same
-    stages, from the answer's profile and from a smooth shape over the answer's crossing; the
-    best one its in-loop simulation keeps within the margin."""
+    stages, from the answer's profile; from a smooth shape over the answer's crossing only if
+    that solve does not end within the margin (at the default task the smooth shape reached
+    the same optimum in every case, at twice the iterations)."""
     i, _ = item
     task: InsertionTask = _WORKER["task"]
     alone = InsertionTask(task.model, [task.cases[i]], task.law, task.limits, task.height,
@@ -270,12 +271,10 @@ def _solve_alone(item: tuple[int, np.ndarray]) -> dict:
     ocps = [ContactOCP(alone, T_max=_WORKER["T_max"], coefficients=K) for K in STAGES]
     t, z, T = _WORKER["profile"]
     smooth = np.linspace(0.0, T, 201)
-    found, coarse = [], []
+    tried = 0
     for profile in ((t, z, T), (smooth, ocps[0].h * smoothstep(smooth / T), T)):
+        tried += 1
         first = first_stage(ocps, task.cases[i].name, ocps[0].fit(*profile))
-        if same_coarse_answers([*coarse, first.solution.x])[-1] < len(coarse):
-            continue      # the same coarse optimum as a profile before: the same answer
-        coarse.append(first.solution.x)
         later, _ = last_stages(ocps, first)
         solution = later or first.solution
         x = solution.x
@@ -283,10 +282,10 @@ def _solve_alone(item: tuple[int, np.ndarray]) -> dict:
         inside = (last.rows(x).max() <= 1.0 - last.margin + 1e-6
                   and np.all(last.energies(x) <= last.allowed * (1 + 1e-6)))
         if solution.success and inside:
-            found.append((solution.cycle_s, float(x[-1] * last.T_ref)))
-    best = min(found) if found else (np.inf, np.nan)
-    return {"case": task.cases[i].name, "cycle_s": best[0], "crossing_s": best[1],
-            "solves_within_margin": len(found), "distinct_coarse_optima": len(coarse)}
+            return {"case": task.cases[i].name, "cycle_s": solution.cycle_s,
+                    "crossing_s": float(x[-1] * last.T_ref), "starts_tried": tried}
+    return {"case": task.cases[i].name, "cycle_s": np.inf, "crossing_s": np.nan,
+            "starts_tried": tried}
 
 
 def case_references(task: InsertionTask, ocp: ContactOCP, s: Strategy, workers: int,
@@ -307,7 +306,8 @@ def case_references(task: InsertionTask, ocp: ContactOCP, s: Strategy, workers: 
     slowest = max(alone, key=lambda r: r["cycle_s"])
     say(f"  each case alone: slowest {slowest['case']} at {slowest['cycle_s'] * 1e3:.2f} ms")
     return {"what": "each case's own contact-consistent optimum (the same NLP with that case "
-                    "alone, local optima from the answer's profile and from a smooth shape): "
+                    "alone, a local optimum from the answer's profile, else from a smooth "
+                    "shape): "
                     "no multi-case plan is faster than the slowest of them; not a proof of "
                     "optimality",
             "cases": alone, "slowest": slowest["case"],
