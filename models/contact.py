@@ -371,14 +371,19 @@ def simulate_contacts(model: ScaraModel, cases: list[MisalignedPeg], law: Contac
                       limits: LoadLimits,
                       profiles: list[tuple[np.ndarray, np.ndarray, float | None]],
                       settle: float = 0.0, report_dt: float | None = None, linear: bool = False,
-                      reltol: float = CONTACT_RELTOL, workers: int = 1
+                      reltol: float = CONTACT_RELTOL, workers: int = 1,
+                      read_until: list[float] | None = None, later_dt: float | None = None
                       ) -> list[list[ContactResponse]]:
     """`simulate_contact` of several profiles (t, z, until), every case of each: the
     profiles' cases share the `workers` processes at once, in order, so that no process
     waits for another profile's last case. The numbers are each case's alone (every case is
-    integrated on its own)."""
+    integrated on its own). With `read_until` and `later_dt`, profile k is reported every
+    `report_dt` until read_until[k] and every `later_dt` after it (the integration is the
+    same: only what is read of it)."""
+    read_until = read_until or [None] * len(profiles)
     runs = [_ProfileRun(model, law, limits, np.asarray(t, float), np.asarray(z, float), settle,
-                        report_dt, linear, reltol, until) for t, z, until in profiles]
+                        report_dt, linear, reltol, until, fine, later_dt)
+            for (t, z, until), fine in zip(profiles, read_until)]
     jobs = [(k, c) for k, _ in enumerate(runs) for c in cases]
     out: list[list[ContactResponse | None]] = [[None] * len(cases) for _ in runs]
     workers = max(1, min(workers, len(jobs)))
@@ -413,12 +418,16 @@ class _ProfileRun:
 
     def __init__(self, model: ScaraModel, law: ContactLaw, limits: LoadLimits, t: np.ndarray,
                  z: np.ndarray, settle: float, report_dt: float | None, linear: bool,
-                 reltol: float, until: float | None):
+                 reltol: float, until: float | None, read_until: float | None = None,
+                 later_dt: float | None = None):
         self.model, self.law, self.limits, self.reltol = model, law, limits, reltol
         end = t[-1] + settle if until is None else float(until)
         spacing = float(np.min(np.diff(t))) if len(t) > 1 else end
         dt = report_dt or min(spacing / 10.0, 2e-6)
-        self.grid = np.unique(np.r_[np.arange(t[0], end, dt), t[(t > t[0]) & (t < end)], end])
+        fine = end if read_until is None or later_dt is None else min(float(read_until), end)
+        self.grid = np.unique(np.r_[np.arange(t[0], fine, dt),
+                                    np.arange(fine, end, later_dt or dt),
+                                    t[(t > t[0]) & (t < end)], end])
         self.knots, self.values = np.r_[t, max(end, t[-1]) + 1.0], np.r_[z, z[-1]]
         self.f, self.r = exact_functions(linear), robot_numbers(model)
         self.zs = np.interp(self.grid, self.knots, self.values)

@@ -72,6 +72,37 @@ def test_the_exact_simulation_agrees_with_a_second_method(model, monkeypatch):
     assert np.abs(adams - bdf).max() < 2e-5 * bdf.max()
 
 
+def test_the_later_loads_read_coarser_are_the_same_simulation(model):
+    """The rule's full simulation reads the loads every 2 µs until every case is in the hole
+    and every 10 µs after (where the energy bound decides): against reading every 2 µs
+    throughout (case a, the paper's strategy, the settle horizon), the same states at the
+    same times until then, so the same verdict, and every later peak within 1e-3 of the
+    finer read's (a sinusoid of the 709 Hz mode read 140 times a period: within 2.5e-4; the
+    ringing between the walls is chaotic, so the two runs part at 1e-8 after that)."""
+    from ocp.contact_plan.insertion import LATER_REPORT_DT, REPORT_DT
+
+    task = load_task()
+    cases = build_cases(task)[:1]
+    insertion = InsertionTask.of(model, task, cases)
+    s = stop_and_cross_strategy(insertion, plan_baseline(model, cases).min_curve)
+    coarse = insertion.responses(s.t, s.z)[0]
+    fine = simulate_contact(model, cases, insertion.law, insertion.limits, s.t, s.z,
+                            settle=insertion.rule.horizon, report_dt=REPORT_DT)[0]
+    in_hole = insertion.crossing_time(s.t, s.z)
+    k = int(np.searchsorted(coarse.t, in_hole + 10 * REPORT_DT))
+    assert np.diff(coarse.t[k:]).max() == pytest.approx(LATER_REPORT_DT)
+    np.testing.assert_array_equal(coarse.t[:k], fine.t[:k])
+    np.testing.assert_allclose(coarse.x[:k], fine.x[:k], rtol=0,
+                               atol=1e-12 * np.abs(fine.x).max())
+    assert insertion.rule.judge([fine], in_hole).peaks == pytest.approx(
+        insertion.verdict(s.t, s.z).peaks, rel=1e-9)
+    later = fine.t > in_hole
+    for name in ("normal", "w"):
+        a = np.abs(getattr(coarse, name)[coarse.t > in_hole]).max(axis=0)
+        b = np.abs(getattr(fine, name)[later]).max(axis=0)
+        np.testing.assert_allclose(a, b, rtol=1e-3, err_msg=name)
+
+
 @pytest.mark.parametrize("mu", [0.0, 0.2])
 def test_face_force_is_normal_to_the_face_without_friction(model, mu):
     """At 30°, case a, on its x+ face: the force the face puts on the peg, (lateral,

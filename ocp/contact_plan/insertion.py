@@ -23,6 +23,8 @@ from ocp.problem.cases import Case
 from ocp.problem.task import Task, contact_law, load_limits
 
 REPORT_DT = 2e-6   # s: loads are read this often (≥ 700 a period of the 709 Hz wrist mode)
+LATER_REPORT_DT = 1e-5   # s: and this often once every case is in the hole, where the rule
+                         # rests on the energy bound and the simulated peaks are a check of it
 
 
 @dataclass
@@ -128,7 +130,9 @@ class InsertionTask:
                 for (t, z), T in zip(profiles, in_hole)]
         simulated = simulate_contacts(self.model, self.cases, self.law, self.limits, runs,
                                       settle=self.rule.horizon, report_dt=REPORT_DT,
-                                      workers=self.workers)
+                                      workers=self.workers,
+                                      read_until=[T + 10 * REPORT_DT for T in in_hole],
+                                      later_dt=LATER_REPORT_DT)
         for (t, z), T, responses in zip(profiles, in_hole, simulated):
             self._simulated[(t.tobytes() + z.tobytes(), horizon)] = (
                 responses, self.rule.judge(responses, T))

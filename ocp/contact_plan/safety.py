@@ -15,7 +15,9 @@ No tolerance above 1.0 anywhere; a margin belongs inside an optimiser. The late 
 against the walls is chaotic with zero joint damping (its peaks move with the integrator's
 tolerances), so the verdict does not rest on it: the exact simulation still runs on over the
 insertion and a settle horizon of SETTLE_PERIODS slowest periods after it (83.0 ms for the
-IBM 7545), and its later peaks are reported beside the bound they must stay under. A strategy
+IBM 7545), read every 10 µs there (140 a period of the fastest mode; every 2 µs until every
+case is in the hole), and its later peaks are reported beside the bound they must stay under
+(a check of the bound). A strategy
 whose bound exceeds the allowable is "not assessed": its loads may exceed the allowable
 later, so it is never reported as safe.
 """
