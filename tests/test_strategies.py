@@ -16,6 +16,7 @@ from ocp.contact_plan.moves import approach_time, in_hole_move
 from ocp.contact_plan.strategies import (
     cap_edge,
     constant_speed_strategy,
+    edge_of_safety,
     largest_safe_cap,
     largest_safe_speed,
     speed_capped,
@@ -48,6 +49,37 @@ def test_approach_time_is_the_bang_bang_move(height, fraction):
                     max_step=T / 5000)
     assert sol.y[0, -1] == pytest.approx(height, rel=1e-6)
     assert sol.y[1, -1] == pytest.approx(v_c, abs=1e-6)
+
+
+@pytest.mark.parametrize("edge", [5e-6, 3e-5, 9.2e-4, 0.2, 0.45, 2.0])
+def test_edge_of_safety_is_the_same_bracketed_from_the_top(edge):
+    """A peak that grows with the speed, (v / edge)², safe up to `edge` exactly: bisecting
+    the lattice from a top speed finds the same bracket as the walk up from the start, so
+    the same edge to the bit, with less simulated time (∝ Σ 1/v) where the edge lies between
+    the two; it lies on the safe side within the tolerance, and an edge below start / 1.5^6
+    is infeasible, either way."""
+    asked = []
+
+    def peak(v: float) -> float:
+        asked.append(v)
+        return (v / edge) ** 2
+
+    def found(top: float | None) -> float:
+        return edge_of_safety(peak, 1e-4, 1e-2, "in the test", top)
+
+    if edge < 1e-4 / 1.5**6:
+        for top in (None, 0.5):
+            with pytest.raises(InfeasibleError):
+                found(top)
+        return
+    up = found(None)
+    walked = sum(1 / v for v in asked)
+    asked.clear()
+    down = found(0.5)
+    assert down == up
+    assert edge * (1 - 4e-2) <= down <= edge
+    if 1e-4 < edge < 0.5:
+        assert sum(1 / v for v in asked) < walked
 
 
 @pytest.mark.parametrize("v0", [0.0, 1e-3, 0.1, 0.3])

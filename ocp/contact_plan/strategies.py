@@ -97,21 +97,41 @@ def safe_side(peak: Callable[[float], float], root: float, fallback: float, step
     return fallback
 
 
-def edge_of_safety(peak: Callable[[float], float], start: float, rtol: float, what: str
-                   ) -> float:
-    """The largest speed below which every speed is safe (peak ≤ 1): ×1.5 steps up from
-    `start` until one is unsafe (or down, if `start` is unsafe, until one is safe), then
+def edge_of_safety(peak: Callable[[float], float], start: float, rtol: float, what: str,
+                   top: float | None = None) -> float:
+    """The edge of safety (peak ≤ 1 below it, where peak grows with the speed). On the
+    lattice start·1.5^j up to `top` (default: `start` alone), bisected for two neighbours,
+    the slower safe, the faster unsafe: a few speeds, mostly fast ones, short simulations
+    (where peak grows with the speed, a walk up from `start` finds the same two; where it
+    does not at the lattice's scale, bisection may stop at a faster pair, and the answer is
+    still only what the rule verifies). If every point is safe, ×1.5 steps up from the top
+    until one is unsafe; if none is, ÷1.5 steps down from `start` until one is safe. Then
     Brent's method on that bracket, stepped to its safe side. InfeasibleError if no speed
     down to `start` / 1.5^6 is safe."""
-    x = start
-    for _ in range(6):
-        if peak(x) <= 1.0:
-            break
-        x /= 1.5
+    lattice = [start]
+    while top is not None and lattice[-1] * 1.5 <= top:
+        lattice.append(lattice[-1] * 1.5)   # by products: the walk up's very numbers
+    safe, unsafe = -1, len(lattice)         # indices known safe and unsafe (none yet)
+    while unsafe - safe > 1:
+        mid = (safe + unsafe) // 2
+        if peak(lattice[mid]) <= 1.0:
+            safe = mid
+        else:
+            unsafe = mid
+    if unsafe == len(lattice):
+        lo, hi = first_unsafe(peak, lattice[-1], 1.5, 1.0)
+    elif safe >= 0:
+        lo, hi = lattice[safe], lattice[unsafe]
     else:
-        raise InfeasibleError(f"even {x * 1e3:.3g} mm/s overloads a case {what}: the "
-                              "allowable loads cannot be met")
-    lo, hi = (x, 1.5 * x) if x < start else first_unsafe(peak, start, 1.5, 1.0)
+        x = start
+        for _ in range(6):
+            x /= 1.5
+            if peak(x) <= 1.0:
+                break
+        else:
+            raise InfeasibleError(f"even {x * 1e3:.3g} mm/s overloads a case {what}: the "
+                                  "allowable loads cannot be met")
+        lo, hi = x, 1.5 * x
     root = brentq(lambda v: peak(v) - 1.0, lo, hi, rtol=rtol)
     return safe_side(peak, root, lo, 1.0 - 2 * rtol)
 
@@ -140,17 +160,17 @@ def verified_edge(strategy: Callable[[float], Strategy], v: float,
 
 
 def stepper_edge(strategy: Callable[[float], Strategy], task: InsertionTask, start: float,
-                 rtol: float, what: str, stepper) -> float:
+                 rtol: float, what: str, stepper, top: float | None = None) -> float:
     """The edge of safety of a family of strategies indexed by a speed (`edge_of_safety`) on
     the compiled fixed-step simulator's peaks: one core's work, before any exact check."""
     # cached: the walk, Brent's method and the step to the safe side ask some speeds twice
     return edge_of_safety(cache(lambda v: stepper_peak(stepper, task, strategy(v))), start,
-                          rtol, what)
+                          rtol, what, top)
 
 
 def largest_safe(strategy: Callable[[float], Strategy], task: InsertionTask, start: float,
-                 rtol: float, what: str, stepper=None, edge: float | None = None
-                 ) -> tuple[float, Strategy]:
+                 rtol: float, what: str, stepper=None, edge: float | None = None,
+                 top: float | None = None) -> tuple[float, Strategy]:
     """The edge of safety of a family of strategies indexed by a speed (`edge_of_safety`),
     searched on the exact simulation's peaks, or on the `stepper`'s (`stepper_edge`), or
     given (`edge`, found by `stepper_edge`, perhaps in another process); either way the answer
@@ -158,10 +178,10 @@ def largest_safe(strategy: Callable[[float], Strategy], task: InsertionTask, sta
     strategy."""
     make = cache(strategy)      # the answer's strategy is the one its last check made
     if edge is None and stepper is not None:
-        edge = stepper_edge(make, task, start, rtol, what, stepper)
+        edge = stepper_edge(make, task, start, rtol, what, stepper, top)
     elif edge is None:
         edge = edge_of_safety(cache(lambda v: float(verdict(task, make(v)).peaks.max())),
-                              start, rtol, what)
+                              start, rtol, what, top)
     v = verified_edge(make, edge, lambda s: verdict(task, s).safe, 1.0 - 2 * rtol)
     return v, make(v)
 
@@ -174,17 +194,19 @@ def constant_speeds(task: InsertionTask) -> Callable[[float], Strategy]:
 def largest_safe_speed(task: InsertionTask, start: float = 1e-4, rtol: float = 1e-2,
                        stepper=None, edge: float | None = None) -> Strategy:
     """The constant-speed insertion at the largest speed below which every speed keeps every
-    case's contact load within the allowable: speeds ×1.5 from `start` until one is unsafe,
-    then Brent's method on the bracket, then stepped down until the rule finds it safe. With
+    case's contact load within the allowable: two neighbours of the lattice start·1.5^j up
+    to v_max, the slower safe, the faster not (`edge_of_safety`), then Brent's method on
+    them, then stepped down until the rule finds it safe. With
     a `stepper` (`models.contact_stepper.ContactStepper`) the search runs on it; `edge`: its
     answer found already (`stepper_edge` on `constant_speeds`)."""
     return largest_safe(constant_speeds(task), task, start, rtol, "at constant speed", stepper,
-                        edge)[1]
+                        edge, task.v_max)[1]
 
 
 def speed_edge(task: InsertionTask, stepper, start: float = 1e-4, rtol: float = 1e-2) -> float:
     """`largest_safe_speed`'s search on the stepper alone: its `edge`."""
-    return stepper_edge(constant_speeds(task), task, start, rtol, "at constant speed", stepper)
+    return stepper_edge(constant_speeds(task), task, start, rtol, "at constant speed", stepper,
+                        task.v_max)
 
 
 def speed_capped(profile: SampledProfile, v_cap: float, a_max: float, H: float,
@@ -229,6 +251,11 @@ def capped_speeds(task: InsertionTask, profile: SampledProfile, H: float
     return lambda v: stop_and_cross_strategy(task, speed_capped(profile, v, task.a_max, H))
 
 
+def fastest(profile: SampledProfile) -> float:
+    """The profile's largest speed: a cap above it leaves the profile as it is, m/s."""
+    return float(np.max(np.diff(profile.z) / np.diff(profile.t)))
+
+
 def _capped_what(profile: SampledProfile) -> str:
     return f"with {profile.name} capped"
 
@@ -238,11 +265,12 @@ def largest_safe_cap(task: InsertionTask, profile: SampledProfile, H: float,
                      edge: float | None = None) -> tuple[Strategy, float]:
     """The paper's strategy made safe under the compliant contact: full-speed approach,
     stop at first contact, and the crossing profile with its speed capped at the largest
-    value (×1.5 steps from `start`, then Brent's method) below which every case stays within
-    its allowable load; and that cap, m/s. `stepper`, `edge`: as for `largest_safe_speed`
+    value (`edge_of_safety` on the lattice start·1.5^j up to the profile's largest speed,
+    then Brent's method) below which every case stays within its allowable load; and that
+    cap, m/s. `stepper`, `edge`: as for `largest_safe_speed`
     (`stepper_edge` on `capped_speeds`)."""
     v, s = largest_safe(capped_speeds(task, profile, H), task, start, rtol,
-                        _capped_what(profile), stepper, edge)
+                        _capped_what(profile), stepper, edge, fastest(profile))
     return s, v
 
 
@@ -250,4 +278,4 @@ def cap_edge(task: InsertionTask, profile: SampledProfile, H: float, stepper,
              start: float = 1e-4, rtol: float = 1e-2) -> float:
     """`largest_safe_cap`'s search on the stepper alone: its `edge`."""
     return stepper_edge(capped_speeds(task, profile, H), task, start, rtol, _capped_what(profile),
-                        stepper)
+                        stepper, fastest(profile))
