@@ -23,6 +23,8 @@ from ocp.contact_plan.safety import SETTLE_PERIODS, Verdict
 from ocp.contact_plan.strategies import (
     Strategy,
     cap_edge,
+    capped_speeds,
+    constant_speed_strategy,
     largest_safe_cap,
     largest_safe_speed,
     speed_edge,
@@ -148,6 +150,10 @@ def safe_heuristics(task: InsertionTask, b: Baseline, stepper: ContactStepper,
             Forked(cap_edge, task, b.min_curve, b.H, stepper) as cap:
         value = meanwhile()
         speed, cap = speed.result(), cap.result()
+    # both edges' full simulations at once: the checks below read their verdicts, and the
+    # comparison their later loads
+    simulate_strategies(task, [constant_speed_strategy(task, speed),
+                               capped_speeds(task, b.min_curve, b.H)(cap)])
     constant = largest_safe_speed(task, edge=speed)
     constant.name = f"constant speed {constant.contact_speed * 1e3:.3f} mm/s"
     paper_safe, cap = largest_safe_cap(task, b.min_curve, b.H, edge=cap)
