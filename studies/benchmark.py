@@ -27,7 +27,8 @@ With --robustness: 256 points of the misalignment box through the contact for th
 strategy made safe, with and without the compile, the rigid claim's search, and (unless
 --no-exchange) that strategy's robust plan by exchange from the eight cases.
 With --cycle: the contact-consistent plan of the default task (the heuristic starts'
-searches, the optimum from every start, with and without each case's own optimum beside it),
+searches, the optimum from every start, with and without each case's own optimum beside it,
+and COBYLA on the same NLP as a yardstick, its answer judged by the same rule),
 then `studies.cycle` and the main command (`--cases-only`, and safe over the box) from process
 start to files written, each beside its processes' CPU time over the cores.
 A benchmark, not a test: it prints, it does not assert.
@@ -310,12 +311,19 @@ def cycle_benchmark(repeats: int, say: Progress) -> int:
         t2 = time.perf_counter()
         opt_ref = contact_optimum(insertion, paper, [constant])
         t3 = time.perf_counter()
+        derivative_free = cobyla_answer(opt.ocp, paper)
         for name, value in (("heuristic starts' searches s", t1 - t0),
                             ("optimum, four starts verified s", t2 - t1),
                             ("optimum with the references s", t3 - t2),
                             ("cycle ms", opt.strategy.cycle_s * 1e3),
                             ("spread of the starts %", opt.spread * 100),
-                            ("slowest case alone ms", opt_ref.reference["slowest_cycle_s"] * 1e3)):
+                            ("slowest case alone ms", opt_ref.reference["slowest_cycle_s"] * 1e3),
+                            ("COBYLA on the same NLP, from the paper's made safe: cycle ms",
+                             derivative_free["cycle_s"] * 1e3),
+                            ("  its evaluations", derivative_free["evaluations"]),
+                            ("  its time s", derivative_free["solve_s"]),
+                            ("  its worst ratio by the rule (safe: <= 1)",
+                             derivative_free["worst_ratio"])):
             rows.setdefault(name, []).append(value)
         with tempfile.TemporaryDirectory() as folder:
             for name, command in (("studies.cycle s", ["studies.cycle"]),
@@ -339,6 +347,42 @@ def cycle_benchmark(repeats: int, say: Progress) -> int:
         print(f"  {name:<58} {np.median(values):10.2f}   (runs: "
               + ", ".join(f"{v:.2f}" for v in values) + ")")
     return 0
+
+
+def cobyla_answer(ocp, start) -> dict:
+    """A yardstick for the contact optimum's SQP: scipy's COBYLA (derivative-free, the route
+    the SQP replaced) on the same NLP (family, objective, limits) from the same first start,
+    the load rows taken as their largest over time, one constraint (as the derivative-free
+    route took them), and its answer judged by the same safety rule."""
+    from scipy.optimize import minimize
+
+    from ocp.contact_plan.contact_optimum import fitted_start
+
+    task, n, K = ocp.task, ocp.shoot.n_rows, ocp.coefficients
+    lbx = np.r_[np.zeros(K - 2), 1e-3 * ocp.T_max / ocp.T_ref]
+    ubx = np.r_[np.ones(K - 2), ocp.T_max / ocp.T_ref]
+    evaluations = 0
+
+    def limits(x: np.ndarray) -> np.ndarray:          # ≥ 0 within every limit
+        nonlocal evaluations
+        evaluations += 1
+        out = np.array(ocp.shoot(x)).ravel()
+        c, T = ocp.shape(x)
+        v, acc = ocp.h * ocp.B1 @ c / T, ocp.h * ocp.B2 @ c / T**2
+        return np.r_[1.0 - ocp.margin - out[:n].max(), (ocp.allowed - out[n:]) / ocp.allowed,
+                     (task.v_max - v) / task.v_max, (task.a_max - np.abs(acc)) / task.a_max,
+                     (ocp.v_reach - v[0]) / task.v_max, (ocp.v_stop - v[-1]) / task.v_max,
+                     np.diff(c), x - lbx, ubx - x]
+
+    t0 = time.perf_counter()
+    found = minimize(lambda x: float(ocp.cycle(x)) / ocp.T_ref, fitted_start(ocp, start),
+                     method="COBYLA", constraints=[{"type": "ineq", "fun": limits}],
+                     options={"maxiter": 3000, "rhobeg": 0.05, "tol": 1e-7})
+    solve_s = time.perf_counter() - t0
+    s = ocp.strategy(found.x, "COBYLA")
+    verdict = task.verdict(s.t, s.z)
+    return {"cycle_s": s.cycle_s, "evaluations": evaluations, "solve_s": solve_s,
+            "worst_ratio": float(verdict.peaks.max()), "safe": verdict.safe}
 
 
 def robustness_benchmark(repeats: int, say: Progress, exchange: bool = True) -> int:
