@@ -73,6 +73,9 @@ def test_edge_of_safety_is_the_same_bracketed_from_the_top(edge):
                 found(top)
         return
     up = found(None)
+    assert found(np.inf) == up          # no finite top: the walk up from the start
+    asked.clear()
+    up = found(None)
     walked = sum(1 / v for v in asked)
     asked.clear()
     down = found(0.5)

@@ -100,16 +100,16 @@ def safe_side(peak: Callable[[float], float], root: float, fallback: float, step
 def edge_of_safety(peak: Callable[[float], float], start: float, rtol: float, what: str,
                    top: float | None = None) -> float:
     """The edge of safety (peak ≤ 1 below it, where peak grows with the speed). On the
-    lattice start·1.5^j up to `top` (default: `start` alone), bisected for two neighbours,
-    the slower safe, the faster unsafe: a few speeds, mostly fast ones, short simulations
-    (where peak grows with the speed, a walk up from `start` finds the same two; where it
-    does not at the lattice's scale, bisection may stop at a faster pair, and the answer is
-    still only what the rule verifies). If every point is safe, ×1.5 steps up from the top
-    until one is unsafe; if none is, ÷1.5 steps down from `start` until one is safe. Then
-    Brent's method on that bracket, stepped to its safe side. InfeasibleError if no speed
-    down to `start` / 1.5^6 is safe."""
+    lattice start·1.5^j up to a finite `top` (default: `start` alone), bisected for two
+    neighbours, the slower safe, the faster unsafe: a few speeds, mostly fast ones, short
+    simulations (where peak grows with the speed, a walk up from `start` finds the same two;
+    where it does not at the lattice's scale, bisection may stop at a faster pair, and the
+    answer is still only what the rule verifies). If every point is safe, ×1.5 steps up
+    from the top until one is unsafe; if none is, ÷1.5 steps down from `start` until one is
+    safe. Then Brent's method on that bracket, stepped to its safe side. InfeasibleError if
+    no speed down to `start` / 1.5^6 is safe."""
     lattice = [start]
-    while top is not None and lattice[-1] * 1.5 <= top:
+    while top is not None and np.isfinite(top) and lattice[-1] * 1.5 <= top:
         lattice.append(lattice[-1] * 1.5)   # by products: the walk up's very numbers
     safe, unsafe = -1, len(lattice)         # indices known safe and unsafe (none yet)
     while unsafe - safe > 1:
