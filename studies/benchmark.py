@@ -358,21 +358,16 @@ def cobyla_answer(ocp, start) -> dict:
 
     from ocp.contact_plan.contact_optimum import fitted_start
 
-    task, n, K = ocp.task, ocp.shoot.n_rows, ocp.coefficients
-    lbx = np.r_[np.zeros(K - 2), 1e-3 * ocp.T_max / ocp.T_ref]
-    ubx = np.r_[np.ones(K - 2), ocp.T_max / ocp.T_ref]
+    n = ocp.shoot.n_rows
+    lbx, ubx = ocp.bounds()
     evaluations = 0
 
     def limits(x: np.ndarray) -> np.ndarray:          # ≥ 0 within every limit
         nonlocal evaluations
         evaluations += 1
         out = np.array(ocp.shoot(x)).ravel()
-        c, T = ocp.shape(x)
-        v, acc = ocp.h * ocp.B1 @ c / T, ocp.h * ocp.B2 @ c / T**2
-        return np.r_[1.0 - ocp.margin - out[:n].max(), (ocp.allowed - out[n:]) / ocp.allowed,
-                     (task.v_max - v) / task.v_max, (task.a_max - np.abs(acc)) / task.a_max,
-                     (ocp.v_reach - v[0]) / task.v_max, (ocp.v_stop - v[-1]) / task.v_max,
-                     np.diff(c), x - lbx, ubx - x]
+        return np.r_[1.0 - ocp.margin - out[:n].max(), -ocp.energy_limits(out[n:]),
+                     -np.array(ocp.motion_limits(x)).ravel(), x - lbx, ubx - x]
 
     t0 = time.perf_counter()
     found = minimize(lambda x: float(ocp.cycle(x)) / ocp.T_ref, fitted_start(ocp, start),
@@ -380,7 +375,7 @@ def cobyla_answer(ocp, start) -> dict:
                      options={"maxiter": 3000, "rhobeg": 0.05, "tol": 1e-7})
     solve_s = time.perf_counter() - t0
     s = ocp.strategy(found.x, "COBYLA")
-    verdict = task.verdict(s.t, s.z)
+    verdict = ocp.task.verdict(s.t, s.z)
     return {"cycle_s": s.cycle_s, "evaluations": evaluations, "solve_s": solve_s,
             "worst_ratio": float(verdict.peaks.max()), "safe": verdict.safe}
 

@@ -374,27 +374,42 @@ class ContactOCP:
     def _within(x: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> bool:
         return bool(np.all(np.isfinite(x)) and np.all(x >= lbx - 1e-9) and np.all(x <= ubx + 1e-9))
 
-    def _solver(self, screened: np.ndarray, solver: str | None = None
-                ) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """x's bounds: the inner coefficients in [0, 1], T within (0, T_max]."""
+        K = self.coefficients
+        return (np.r_[np.full(K - 2, 0.0), 1e-3 * self.T_max / self.T_ref],
+                np.r_[np.full(K - 2, 1.0), self.T_max / self.T_ref])
+
+    def energy_limits(self, energy):
+        """Each case's energy at T against what the rule allows, scaled: ≤ 0 within it."""
+        return (energy - self.allowed) / np.maximum(self.allowed, 1e-12)
+
+    def motion_limits(self, x):
+        """The z axis's limits and the family's order at x (MX or numbers), scaled: each
+        ≤ 0 within it (ż ≤ v_max and |z̈| ≤ a_max at 101 points, v_c within reach, ż(T)
+        within what can stop, the coefficients non-decreasing)."""
         task = self.task
-        x = ca.MX.sym("x", self.coefficients - 1)
-        out = self.shoot(x)
-        rows = out[screened.tolist()] if screened.size else ca.MX(0, 1)
-        energy = out[self.shoot.n_rows:]
         c = ca.vertcat(0.0, x[:-1], 1.0)
         T = x[-1] * self.T_ref
         v = self.h * (ca.DM(self.B1) @ c)            # ż T
         acc = self.h * (ca.DM(self.B2) @ c)          # z̈ T²
         v_scale, a_scale = task.v_max * self.T_ref, task.a_max * self.T_ref**2
-        g = ca.vertcat(
-            rows,                                           # ≤ 1 − margin
-            (energy - self.allowed) / np.maximum(self.allowed, 1e-12),   # ≤ 0
-            (v - task.v_max * T) / v_scale,                 # ≤ 0
-            (acc - task.a_max * T**2) / a_scale,            # ≤ 0
-            (-acc - task.a_max * T**2) / a_scale,           # ≤ 0
-            (v[0] - self.v_reach * T) / v_scale,            # ≤ 0
-            (v[-1] - self.v_stop * T) / v_scale,            # ≤ 0
-            c[:-1] - c[1:])                                 # ≤ 0
+        return ca.vertcat(
+            (v - task.v_max * T) / v_scale,
+            (acc - task.a_max * T**2) / a_scale,
+            (-acc - task.a_max * T**2) / a_scale,
+            (v[0] - self.v_reach * T) / v_scale,
+            (v[-1] - self.v_stop * T) / v_scale,
+            c[:-1] - c[1:])
+
+    def _solver(self, screened: np.ndarray, solver: str | None = None
+                ) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+        x = ca.MX.sym("x", self.coefficients - 1)
+        out = self.shoot(x)
+        rows = out[screened.tolist()] if screened.size else ca.MX(0, 1)
+        g = ca.vertcat(rows,                                             # ≤ 1 − margin
+                       self.energy_limits(out[self.shoot.n_rows:]),      # ≤ 0
+                       self.motion_limits(x))                            # ≤ 0
         n_rows = screened.size
         ubg = np.r_[np.full(n_rows, 1.0 - self.margin), np.zeros(g.shape[0] - n_rows)]
         nlp = {"x": x, "f": self.cycle(x) / self.T_ref, "g": g}
@@ -416,9 +431,7 @@ class ContactOCP:
         began = time.perf_counter()
         screened = np.flatnonzero(self.rows(x0) >= SCREEN)
         x, iterations, stats = x0, 0, {}
-        K = self.coefficients
-        lbx = np.r_[np.full(K - 2, 0.0), 1e-3 * self.T_max / self.T_ref]
-        ubx = np.r_[np.full(K - 2, 1.0), self.T_max / self.T_ref]
+        lbx, ubx = self.bounds()
         for round_ in range(1, rounds + 1):  # noqa: B007 - reported after the loop
             sol, stats, ubg = self._round(screened, x, lbx, ubx)
             iterations += int(stats.get("iter_count", 0))

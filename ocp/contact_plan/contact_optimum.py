@@ -271,9 +271,8 @@ def _solve_alone(item: tuple[int, np.ndarray]) -> dict:
     ocps = [ContactOCP(alone, T_max=_WORKER["T_max"], coefficients=K) for K in STAGES]
     t, z, T = _WORKER["profile"]
     smooth = np.linspace(0.0, T, 201)
-    tried = 0
-    for profile in ((t, z, T), (smooth, ocps[0].h * smoothstep(smooth / T), T)):
-        tried += 1
+    for tried, profile in enumerate(((t, z, T), (smooth, ocps[0].h * smoothstep(smooth / T),
+                                                 T)), start=1):
         first = first_stage(ocps, task.cases[i].name, ocps[0].fit(*profile))
         later, _ = last_stages(ocps, first)
         solution = later or first.solution
@@ -285,7 +284,7 @@ def _solve_alone(item: tuple[int, np.ndarray]) -> dict:
             return {"case": task.cases[i].name, "cycle_s": solution.cycle_s,
                     "crossing_s": float(x[-1] * last.T_ref), "starts_tried": tried}
     return {"case": task.cases[i].name, "cycle_s": np.inf, "crossing_s": np.nan,
-            "starts_tried": tried}
+            "starts_tried": 2}
 
 
 def case_references(task: InsertionTask, ocp: ContactOCP, s: Strategy, workers: int,
