@@ -38,9 +38,7 @@ bounds every later load (`models.wall_bound`).
 from __future__ import annotations
 
 import functools
-import multiprocessing
 import re
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import casadi as ca
@@ -50,6 +48,7 @@ from models.compiled import Columns, Direct, compiled
 from models.errors import InputError, SimulationError
 from models.lagrangian import SYMBOLIC
 from models.peg_hole import MisalignedPeg, corner_excursion
+from models.processes import forked_map
 from models.scara import N_NUMBERS, ScaraModel, robot_numbers, unpack_numbers
 from models.simulation import state_scale
 
@@ -386,20 +385,16 @@ def simulate_contacts(model: ScaraModel, cases: list[MisalignedPeg], law: Contac
             for (t, z, until), fine in zip(profiles, read_until)]
     jobs = [(k, c) for k, _ in enumerate(runs) for c in cases]
     out: list[list[ContactResponse | None]] = [[None] * len(cases) for _ in runs]
-    workers = max(1, min(workers, len(jobs)))
-    if workers == 1:
-        for i, (k, c) in enumerate(jobs):
-            out[k][i % len(cases)] = runs[k].response(c, _states(runs, k, c))
-        return out  # type: ignore[return-value]
-    # the cases are independent: each integrated in a forked process (they inherit the
-    # runs), which sends back the states only (a fifth of the outputs computed from them),
-    # the loads evaluated here as the states arrive
+    # the cases are independent: each integrated on its own, in a forked process where
+    # there are several (they inherit the runs), which sends back the states only (a fifth
+    # of the outputs computed from them), the loads evaluated here as the states arrive
     _FORKED["runs"] = runs
-    context = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(workers, mp_context=context) as pool:
-        for i, x in enumerate(pool.map(_states_of, jobs)):
+    try:
+        for i, x in enumerate(forked_map(_states_of, jobs, workers)):
             k, c = jobs[i]
             out[k][i % len(cases)] = runs[k].response(c, x)
+    finally:
+        _FORKED.clear()
     return out  # type: ignore[return-value]
 
 

@@ -22,3 +22,8 @@ class SimulationError(InfeasibleError):
     cannot be judged). `profile`: which of several profiles simulated together, if known."""
 
     profile: int | None = None   # set on the instance: pickled with it from a worker
+
+
+class EngineError(_OneLine, RuntimeError):
+    """The machine, not the problem, failed: a process could not be started or died before it
+    answered. Never a problem's answer (a sweep stops on it); exit status 4."""

@@ -56,7 +56,7 @@ from distributed.diagnostics.plugin import WorkerPlugin
 from distributed.scheduler import KilledWorker
 from tqdm import tqdm
 
-from models.errors import InfeasibleError, InputError
+from models.errors import EngineError, InfeasibleError, InputError
 from models.kinematics import hand_position, joint_angles
 from models.robot import DEFAULT_ROBOT, RobotParameters, load_robot
 from models.scara import ScaraModel
@@ -299,12 +299,15 @@ class PointSolver:
                 from ocp.contact_plan.validation import validate_in_contact
 
                 v = validate_in_contact(InsertionTask.of(model, p.task, cases), result.profile)
-                row.update({"contact_peak_ratio": float(v.peak_ratio.max()),
+                row.update({"contact_verdict": v.verdict.status,
+                            "contact_peak_ratio": float(v.peak_ratio.max()),
                             "contact_worst_case": cases[v.worst].name})
         except InputError as exc:
             row.update(status="bad_input", message=str(exc))
         except InfeasibleError as exc:
             row.update(status="infeasible", message=str(exc))
+        except EngineError:
+            raise      # the machine's failure, not the point's answer: the task fails
         except Exception as exc:  # noqa: BLE001 - a sweep records any failure and goes on
             row.update(status="error", message=f"{type(exc).__name__}: {exc}")
         row["elapsed_s"] = time.perf_counter() - start
@@ -667,6 +670,10 @@ def _run(points: list[dict], settings: SweepSettings, client: Client, progress: 
             run = run_of[future]
             if future.status != "finished":
                 exc = future.exception() if future.status == "error" else None
+                if isinstance(exc, EngineError):
+                    where = ", ".join(f"{k}={v}" for k, v in run[0][1].items())
+                    raise EngineError(f"the sweep stopped at {where}, on each of its "
+                                      f"{RETRIES + 1} tries: {exc}") from None
                 got = [(i, lost_row(point, exc)) for i, point in run]
             future.release()
             for i, row in got:

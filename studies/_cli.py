@@ -14,10 +14,11 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from models.errors import InfeasibleError, InputError
+from models.errors import EngineError, InfeasibleError, InputError
 
 EXIT_BAD_INPUT = 2
 EXIT_INFEASIBLE = 3
+EXIT_ENGINE = 4                 # the machine failed: a process could not start or was lost
 EXIT_INTERRUPTED = 130          # the shell's 128 + SIGINT
 
 # Sizes refused up front (MODEL.md §9, decision 37): each would otherwise run for hours or
@@ -40,7 +41,8 @@ def _terminate(signum: int, _frame: object) -> None:
 
 
 def run(main: Callable[[list[str] | None], int], argv: list[str] | None = None) -> int:
-    """Call a study's main; bad input exits 2 and an infeasible task 3, each with one line;
+    """Call a study's main; bad input exits 2, an infeasible task 3 and a failure of the
+    machine (`EngineError`) 4, each with one line;
     SIGINT and SIGTERM end it with nothing left in --out (the scratch is removed on the way)."""
     handlers = {}
     if threading.current_thread() is threading.main_thread():
@@ -55,6 +57,9 @@ def run(main: Callable[[list[str] | None], int], argv: list[str] | None = None) 
     except InfeasibleError as exc:
         print(f"infeasible: {exc}", file=sys.stderr)
         return EXIT_INFEASIBLE
+    except EngineError as exc:
+        print(f"failed: {exc}", file=sys.stderr)
+        return EXIT_ENGINE
     except KeyboardInterrupt:
         print("interrupted: nothing half-written", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -29,7 +29,8 @@ RESULTS = {"status": pa.string(), "message": pa.string(), "T_min_s": pa.float64(
            "iterations": pa.int64(), "solve_s": pa.float64(), "nlp_built": pa.bool_(),
            "warm_started": pa.bool_(), "certified_by": pa.string(),
            "max_violation_m": pa.float64(), "fallback": pa.bool_()}
-CONTACT = {"contact_peak_ratio": pa.float64(), "contact_worst_case": pa.string()}
+CONTACT = {"contact_verdict": pa.string(), "contact_peak_ratio": pa.float64(),
+           "contact_worst_case": pa.string()}
 TIMING = {"elapsed_s": pa.float64()}
 # a point whose worker was lost, or that ran out of time (resumed with a longer
 # --point-timeout, say), is solved again on resume; any other row is its answer

@@ -47,7 +47,7 @@ from studies._cli import (  # noqa: E402
 
 COLUMNS = ["stage", "hole.elbow", "hole.x_m", "hole.y_m", "hole.phi_deg", "status", "T_opt_s",
            "T_min_s", "T_lower_s", "gain", "worst_case", "certified_by", "max_violation_m",
-           "contact_peak_ratio", "contact_worst_case", "message"]
+           "contact_verdict", "contact_peak_ratio", "contact_worst_case", "message"]
 
 
 def arguments(argv: list[str] | None) -> argparse.Namespace:
@@ -90,7 +90,7 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
 
 def described(row: dict) -> dict:
     keys = ("T_opt_s", "T_min_s", "worst_case", "certified_by", "max_violation_m", "status",
-            "contact_peak_ratio", "contact_worst_case")
+            "contact_verdict", "contact_peak_ratio", "contact_worst_case")
     place = Placement.of(row)
     return {"x_m": place.x_m, "y_m": place.y_m, "phi_deg": place.phi_deg, "elbow": place.elbow,
             **{k: row[k] for k in keys if row.get(k) is not None}}
@@ -205,8 +205,9 @@ def main(argv: list[str] | None = None) -> int:
         for r in contact:
             print(f"  contact at ({r['hole.x_m']:.4f}, {r['hole.y_m']:.4f}) m, "
                   f"{r['hole.phi_deg']:.2f}°: " + (
-                      f"peak/allowable {r['contact_peak_ratio']:.2f} (case "
-                      f"{r['contact_worst_case']})" if r["status"] == "ok" else r["message"]))
+                      f"the rigid optimum is {r['contact_verdict']} in the whole hole, peak/"
+                      f"allowable {r['contact_peak_ratio']:.2f} (case {r['contact_worst_case']})"
+                      if r["status"] == "ok" else r["message"]))
         print(f"wrote placement.csv, summary.yaml, fig_placement.png to {args.out}")
     return 0
 

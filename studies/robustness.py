@@ -34,9 +34,9 @@ import yaml
 
 from models.contact_stepper import ContactStepper
 from models.errors import InputError
+from models.processes import Forked
 from models.scara import ScaraModel
 from ocp.contact_plan.contact_optimum import contact_optimum
-from ocp.contact_plan.forked import Forked
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.robustness import (
     REFINE_STARTS,

@@ -13,7 +13,9 @@ scheduler`, and `dask worker ADDRESS` on each machine, the project installed the
 are streamed to DIR/in_progress/ as they arrive (Parquet parts and a CSV); at the end DIR
 holds results.parquet and results.csv (one row per point, in grid order), points.yaml and
 sweep.yaml. `--resume DIR` skips the points already there. A point that fails is recorded
-with its status and message; the sweep goes on. `--point-timeout S` (default 600): a point
+with its status and message; the sweep goes on. A failure of the machine rather than the
+point (a process that cannot start, twice) stops the sweep with exit status 4; the rows done
+stay in DIR/in_progress/ for --resume. `--point-timeout S` (default 600): a point
 not done in S seconds is recorded as `timeout` (and solved again by --resume).
 """
 

@@ -10,7 +10,7 @@ from scipy.integrate import solve_ivp
 
 from models.contact_stepper import CASE_MEMO, ContactStepper
 from models.errors import InfeasibleError
-from ocp.contact_plan.forked import Forked
+from models.processes import Forked
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.moves import approach_time, in_hole_move
 from ocp.contact_plan.strategies import (

@@ -16,8 +16,8 @@ from typing import TypeVar
 
 from models.contact import ContactResponse
 from models.contact_stepper import ContactStepper
+from models.processes import Forked
 from ocp.contact_plan.contact_optimum import ContactOptimum, contact_optimum
-from ocp.contact_plan.forked import Forked
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.safety import SETTLE_PERIODS, Verdict
 from ocp.contact_plan.strategies import (

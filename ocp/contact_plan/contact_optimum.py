@@ -20,17 +20,15 @@ insertion exists.
 
 from __future__ import annotations
 
-import multiprocessing
-import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from models.contact import exact_functions
 from models.errors import InfeasibleError
+from models.processes import forked_map, process_count
 from models.wall_bound import bound_functions
 from ocp.contact_plan.contact_ocp import ContactOCP, OCPSolution
 from ocp.contact_plan.insertion import InsertionTask
@@ -74,12 +72,13 @@ class ContactOptimum:
     reference: dict = field(default_factory=dict)   # per case alone
     ocp: ContactOCP | None = field(default=None, repr=False)   # the last stage's NLP
 
-    def add_reference(self, task: InsertionTask, workers: int = os.cpu_count() or 1,
+    def add_reference(self, task: InsertionTask, workers: int | None = None,
                       say: Callable[[str], None] = lambda s: None) -> None:
         """Each case's own optimum beside the answer (`case_references`), its time added to
         `solve_s`."""
         began = time.perf_counter()
-        self.reference = case_references(task, self.ocp, self.strategy, workers, say)
+        self.reference = case_references(task, self.ocp, self.strategy, process_count(workers),
+                                         say)
         self.solve_s += time.perf_counter() - began
 
     @property
@@ -209,22 +208,20 @@ def _run(coarse: Coarse, fine: tuple[OCPSolution | None, Strategy, Verdict],
 
 def in_parallel(function: Callable, items: list, workers: int) -> list:
     """`function` over `items`, in `workers` forked processes (they inherit `_WORKER`)."""
-    workers = max(1, min(workers, len(items)))
-    if workers == 1:
-        return [function(item) for item in items]
-    bound_functions()     # the verdicts' energy bound and exact simulation, loaded once for
-    exact_functions()     # every worker (each worker's first verdict built them: 0.3 s)
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
-        return list(pool.map(function, items))
+    if min(process_count(workers), len(items)) > 1:
+        bound_functions()     # the verdicts' energy bound and exact simulation, loaded once
+        exact_functions()     # for every worker (each worker's first verdict built them: 0.3 s)
+    return list(forked_map(function, items, workers))
 
 
 def contact_optimum(task: InsertionTask, start: Strategy, others: list[Strategy] = (),
-                    workers: int = os.cpu_count() or 1, reference: bool = True,
+                    workers: int | None = None, reference: bool = True,
                     say: Callable[[str], None] = lambda s: None) -> ContactOptimum:
     """The module's answer for a task, started from `start` (the paper's strategy made safe),
     the `others` (e.g. the largest safe constant speed) and smooth shapes. InfeasibleError if
     no start's answer is verified safe: nothing unverified is handed out."""
     began = time.perf_counter()
+    workers = process_count(workers)
     longest = max(s.crossing_s for s in [start, *others])
     ocps = [ContactOCP(task, T_max=2.0 * longest, coefficients=K) for K in STAGES]
     ocp = ocps[-1]

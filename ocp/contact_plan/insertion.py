@@ -9,13 +9,13 @@ chamfer the lateral loads do not depend on how z travels (`moves.in_hole_move`).
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from models.contact import ContactLaw, ContactResponse, LoadLimits, simulate_contacts
 from models.errors import SimulationError
+from models.processes import process_count
 from models.scara import ScaraModel
 from ocp.contact_plan.moves import in_hole_move
 from ocp.contact_plan.safety import SafetyRule, Verdict
@@ -50,7 +50,7 @@ class InsertionTask:
         robot = model.robot
         return cls(model, cases, contact_law(task), load_limits(task),
                    task.approach_height if height is None else height, task.insertion_depth,
-                   robot.v_max, robot.a_max, os.cpu_count() or 1)
+                   robot.v_max, robot.a_max, process_count())
 
     @property
     def chamfer_end(self) -> float:

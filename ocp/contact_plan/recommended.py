@@ -28,8 +28,8 @@ import numpy as np
 
 from models.contact_stepper import ContactStepper
 from models.errors import InfeasibleError, InputError
+from models.processes import Forked
 from ocp.contact_plan.contact_optimum import ContactOptimum, Run, contact_optimum
-from ocp.contact_plan.forked import Forked
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.moves import approach_profile, approach_time
 from ocp.contact_plan.robustness import (

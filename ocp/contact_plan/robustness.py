@@ -25,16 +25,15 @@ worst point as a case if it is not safe, and plans again.
 
 from __future__ import annotations
 
-import multiprocessing
 import threading
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import minimize
 
 from models.contact_stepper import STEPS, ContactStepper, row_names, stepper_run
+from models.processes import forked_map, process_count
 from models.wall_bound import WallBoundProblem, bound_functions
 from models.wall_bound import bounds as wall_bounds
 from ocp.contact_plan.insertion import InsertionTask
@@ -132,18 +131,12 @@ class ContactChecker:
         n = len(cases)
         size = min(self.chunk, n)
         stacks = [cases[lo:lo + size] for lo in range(0, n, size)]
-        workers = max(1, min(self.task.workers, len(stacks)))
         stepper_run(size, STEPS)          # compiled (or loaded) once, before any fork
         if bounds:
             bound_functions()
-        if workers == 1:
-            parts = [self._stack(part, size, bounds) for part in stacks]
-        else:
-            _WORKER["checker"] = self
-            context = multiprocessing.get_context("fork")
-            with ProcessPoolExecutor(workers, mp_context=context) as pool:
-                parts = list(pool.map(_stack_in_worker, stacks, [size] * len(stacks),
-                                      [bounds] * len(stacks)))
+        _WORKER["checker"] = self
+        parts = list(forked_map(_stack_in_worker, [(part, size, bounds) for part in stacks],
+                                self.task.workers))
         rows, energy, bound = (np.concatenate([p[j] for p in parts]) for j in range(3))
         self.evaluations += n
         return Peaks(np.array([signed(c) for c in cases]), rows, energy, bound)
@@ -182,8 +175,8 @@ class ContactChecker:
 _WORKER: dict = {}   # what forked workers inherit
 
 
-def _stack_in_worker(cases: list[Case], size: int, bounds: bool) -> tuple[np.ndarray, ...]:
-    return _WORKER["checker"]._stack(cases, size, bounds)
+def _stack_in_worker(job: tuple[list[Case], int, bool]) -> tuple[np.ndarray, ...]:
+    return _WORKER["checker"]._stack(*job)
 
 
 @dataclass
@@ -376,18 +369,16 @@ def climbs_from(checker: ContactChecker, box: MisalignmentBox, starts: np.ndarra
     """`climb` on the checker's ratio from each start: the starts shared round-robin among
     the task's worker processes (forked), each worker's climbs side by side
     (`climbs_together`)."""
-    workers = max(1, min(checker.task.workers, len(starts)))
+    workers = min(process_count(checker.task.workers), len(starts))
     for size in range(1, -(-len(starts) // workers) + 1):
         stepper_run(size, STEPS)          # the stacks a worker's climbs make, and the bound,
     bound_functions()                     # loaded before any fork
     groups = [list(range(j, len(starts), workers)) for j in range(workers)]
-    if workers == 1:
+    if workers <= 1:
         return climbs_together(checker, box, np.asarray(starts), evaluations)
     _WORKER["checker"], _WORKER["box"] = checker, box
-    context = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(workers, mp_context=context) as pool:
-        parts = list(pool.map(_climbs_in_worker, [np.asarray(starts)[g] for g in groups],
-                              [evaluations] * workers))
+    parts = list(forked_map(_climbs_in_worker, [(np.asarray(starts)[g], evaluations)
+                                                for g in groups], workers))
     found: list = [None] * len(starts)
     for g, part in zip(groups, parts):
         for k, f in zip(g, part):
@@ -396,8 +387,8 @@ def climbs_from(checker: ContactChecker, box: MisalignmentBox, starts: np.ndarra
     return found
 
 
-def _climbs_in_worker(starts: np.ndarray, evaluations: int) -> list[tuple[np.ndarray, float, int]]:
-    return climbs_together(_WORKER["checker"], _WORKER["box"], starts, evaluations)
+def _climbs_in_worker(job: tuple[np.ndarray, int]) -> list[tuple[np.ndarray, float, int]]:
+    return climbs_together(_WORKER["checker"], _WORKER["box"], *job)
 
 
 @dataclass
