@@ -23,7 +23,8 @@ rate's share of ṗ and the face's friction fade out and the wall's friction (al
 so that no force jumps there. By virtual work the hand feels w = −λ tan α ∇_Δ o per side (the
 lateral push toward alignment and the corner's moment), less the friction's lateral part.
 Coulomb friction μ N opposes the sliding along the face (or along the wall, vertically), its
-sign smoothed by tanh over V_SLIP. A gripper's lateral give C_g is in series with every side:
+sign smoothed by tanh over a sliding speed (EXACT_SLIP in the law the rule judges, the wider
+V_SLIP in the searches' fixed steps). A gripper's lateral give C_g is in series with every side:
 k = k_c / (1 + k_c C_g tan² α).
 
 Each load is judged against the task's limits (`LoadLimits`): in contact mode every side's
@@ -52,7 +53,12 @@ from models.processes import forked_map
 from models.scara import N_NUMBERS, ScaraModel, robot_numbers, unpack_numbers
 from models.simulation import state_scale
 
-V_SLIP = 1e-4          # m/s: the sliding speed over which the friction force changes sign
+V_SLIP = 1e-4          # m/s: the sliding speed over which the friction force changes sign in
+                       # the searches' and the optimiser's law (their fixed steps need it wide)
+EXACT_SLIP = 1e-7      # m/s: the same in the exact law that the safety rule judges: Coulomb's
+                       # sign to 1e-3 of μN above 0.4 µm/s (below 0.1 mm/s of sliding the wide
+                       # one leaves friction at tanh(v / V_SLIP) of μN: a slow plan would pass
+                       # on friction it does not have; the verdicts agree at 1e-6 and 1e-7)
 EDGE_RADIUS = 5e-7     # m of z over which the chamfer's lower edge is rounded into the wall
 CONTACT_RELTOL = 1e-9  # the exact simulation's relative tolerance on scaled states
 CONTACT_METHOD = "adams"  # Adams-Moulton with Newton iterations: the arm in contact rings at
@@ -121,19 +127,21 @@ class Outputs:
 # The contact law's numbers, one vector per case: what makes a case is data, so one Function
 # (and one compiled library) serves every case, task and contact law.
 PARAMETERS = ("dx", "dy", "dtheta", "sx", "sy", "stheta", "tan_alpha", "peg_width",
-              "clearance", "chamfer_end", "corner_stiffness", "damping", "friction", "smooth")
+              "clearance", "chamfer_end", "corner_stiffness", "damping", "friction", "smooth",
+              "slip")
 EXACT = 1e-30   # m: the smoothing width of the exact law (finite, so that derivatives are)
 
 
 def law_parameters(peg: MisalignedPeg, law: ContactLaw, gripper: float = 0.0,
-                   smooth: float | None = None) -> np.ndarray:
+                   smooth: float | None = None, slip: float = V_SLIP) -> np.ndarray:
     """The parameter vector (PARAMETERS) of a case under a contact law; `smooth` = ε (m)
-    for an optimiser, None for the exact law."""
+    for an optimiser, None for the exact kinks; `slip`, the sliding speed over which the
+    friction changes sign (EXACT_SLIP for the law the safety rule judges), m/s."""
     tan_a = peg.tan_alpha
     corner = law.stiffness / (1.0 + law.stiffness * gripper * tan_a**2) / 2.0
     return np.r_[peg.misalignment, peg.signs, tan_a, peg.peg_width, peg.clearance,
                  peg.chamfer_end, corner, law.damping, law.friction,
-                 EXACT if smooth is None else smooth]
+                 EXACT if smooth is None else smooth, slip]
 
 
 def _law() -> dict[str, ca.Function]:
@@ -150,7 +158,7 @@ def _law() -> dict[str, ca.Function]:
     u, p = ca.SX.sym("u", 2), ca.SX.sym("p", len(PARAMETERS))
     z, zdot = u[0], u[1]
     d, s = p[0:3], p[3:6]
-    tan_a, b, clearance, h_c, k, c_c, mu, eps = (p[i] for i in range(6, 14))
+    tan_a, b, clearance, h_c, k, c_c, mu, eps, v_slip = (p[i] for i in range(6, 15))
     cos_a = 1.0 / ca.sqrt(1.0 + tan_a**2)
     sin_a = tan_a * cos_a
     excursion = corner_excursion(d[2] - s[2] * delta[2], b, tan_a)   # odd and C¹ in ψ
@@ -176,8 +184,8 @@ def _law() -> dict[str, ca.Function]:
             side_p.append(pen)
             energy += 0.5 * k * (_pos(o, eps) * tan_a) ** 2
         push = side_lam * tan_a                   # the side's lateral force, normal part
-        face = mu * on_face * side_lam * ca.tanh(slide / V_SLIP)
-        wall = mu * (1.0 - on_face) * push * ca.tanh(zdot / V_SLIP)
+        face = mu * on_face * side_lam * ca.tanh(slide / v_slip)
+        wall = mu * (1.0 - on_face) * push * ca.tanh(zdot / v_slip)
         w[j] -= sigma * s[j] * face
         normal.append(on_face * side_lam / cos_a + (1.0 - on_face) * push)
         lateral.append(push - face)
@@ -271,14 +279,15 @@ class ContactResponse:
     case: MisalignedPeg
     t: np.ndarray
     z: np.ndarray
-    x: np.ndarray            # robot states (n, 6)
+    x: np.ndarray | None     # robot states (n, 6); None (as every other None here) in a
+                             # lean response, which holds what a verdict reads
     w: np.ndarray            # hand load [Fx, Fy, τz] in {H} (n, 3)
-    reaction: np.ndarray     # vertical reaction on the insertion axis (n,)
+    reaction: np.ndarray | None  # vertical reaction on the insertion axis (n,)
     normal: np.ndarray       # per side (SIDES), the force normal to the face or wall (n, 4)
-    lateral: np.ndarray      # per side, the lateral force on the peg (n, 4)
-    vertical: np.ndarray     # per side, the vertical force on the peg (n, 4)
-    overhang: np.ndarray     # per side, the peg's edge past the hole's, m (n, 4)
-    penetration: np.ndarray  # per side, the vertical-equivalent penetration, m (n, 4)
+    lateral: np.ndarray | None      # per side, the lateral force on the peg (n, 4)
+    vertical: np.ndarray | None     # per side, the vertical force on the peg (n, 4)
+    overhang: np.ndarray | None     # per side, the peg's edge past the hole's, m (n, 4)
+    penetration: np.ndarray | None  # per side, the vertical-equivalent penetration, m (n, 4)
     energy: np.ndarray       # the arm's energy plus the walls' potential, J (n,)
     limits: LoadLimits
     hand_jacobian: np.ndarray  # J_H(θ0), for the deflections
@@ -371,14 +380,15 @@ def simulate_contacts(model: ScaraModel, cases: list[MisalignedPeg], law: Contac
                       profiles: list[tuple[np.ndarray, np.ndarray, float | None]],
                       settle: float = 0.0, report_dt: float | None = None, linear: bool = False,
                       reltol: float = CONTACT_RELTOL, workers: int = 1,
-                      read_until: list[float] | None = None, later_dt: float | None = None
-                      ) -> list[list[ContactResponse]]:
+                      read_until: list[float] | None = None, later_dt: float | None = None,
+                      lean: bool = False) -> list[list[ContactResponse]]:
     """`simulate_contact` of several profiles (t, z, until), every case of each: the
     profiles' cases share the `workers` processes at once, in order, so that no process
     waits for another profile's last case. The numbers are each case's alone (every case is
     integrated on its own). With `read_until` and `later_dt`, profile k is reported every
     `report_dt` until read_until[k] and every `later_dt` after it (the integration is the
-    same: only what is read of it)."""
+    same: only what is read of it). `lean`: each response holds only what a verdict reads
+    (`_ProfileRun.response`)."""
     read_until = read_until or [None] * len(profiles)
     runs = [_ProfileRun(model, law, limits, np.asarray(t, float), np.asarray(z, float), settle,
                         report_dt, linear, reltol, until, fine, later_dt)
@@ -392,7 +402,7 @@ def simulate_contacts(model: ScaraModel, cases: list[MisalignedPeg], law: Contac
     try:
         for i, x in enumerate(forked_map(_states_of, jobs, workers)):
             k, c = jobs[i]
-            out[k][i % len(cases)] = runs[k].response(c, x)
+            out[k][i % len(cases)] = runs[k].response(c, x, lean)
     finally:
         _FORKED.clear()
     return out  # type: ignore[return-value]
@@ -436,7 +446,7 @@ class _ProfileRun:
     def states(self, c: MisalignedPeg) -> np.ndarray:
         """The case's robot states on the grid, by CVODES."""
         grid, S = self.grid, self.S
-        p = law_parameters(c, self.law, self.model.robot.gripper_compliance)
+        p = law_parameters(c, self.law, self.model.robot.gripper_compliance, slip=EXACT_SLIP)
         dae = {"t": self.tau, "x": self.X,
                "ode": self.f.ode(S * self.X, self.u, ca.DM(p), ca.DM(self.r)) / S}
         options = {"reltol": self.reltol, "abstol": 1e-13 * self.reltol / 1e-11,
@@ -456,10 +466,19 @@ class _ProfileRun:
         np.multiply(xf.T, np.asarray(S).ravel(), out=x[1:])
         return x
 
-    def response(self, c: MisalignedPeg, x: np.ndarray) -> ContactResponse:
-        p = law_parameters(c, self.law, self.model.robot.gripper_compliance)
+    def response(self, c: MisalignedPeg, x: np.ndarray, lean: bool = False) -> ContactResponse:
+        """The case's loads and energy from its states; `lean`: only what a verdict reads
+        (the loads on the hand, the normal forces, the energy), a third of the memory of a
+        slow profile's seconds of samples."""
+        p = law_parameters(c, self.law, self.model.robot.gripper_compliance, slip=EXACT_SLIP)
         F = self.f.forces_at(x, np.column_stack([self.zs, self.zdots]), p, self.r)[0]
         E = self.f.energy_at(x, p, self.r)[0].ravel()
+        if lean:
+            return ContactResponse(
+                case=c, t=self.grid, z=self.zs, x=None, w=F[:, Outputs.w].copy(),
+                reaction=None, normal=F[:, Outputs.normal].copy(), lateral=None,
+                vertical=None, overhang=None, penetration=None, energy=E, limits=self.limits,
+                hand_jacobian=np.asarray(self.model.J0))
         return ContactResponse(
             case=c, t=self.grid, z=self.zs, x=x, w=F[:, Outputs.w],
             reaction=F[:, Outputs.reaction], normal=F[:, Outputs.normal],

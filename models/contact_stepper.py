@@ -27,7 +27,7 @@ import casadi as ca
 import numpy as np
 
 from models.compiled import Direct, compiled_as
-from models.contact import LAW, SIDES, ContactLaw, LoadLimits, Outputs, law_parameters
+from models.contact import LAW, PARAMETERS, SIDES, ContactLaw, LoadLimits, Outputs, law_parameters
 from models.peg_hole import MisalignedPeg
 from models.scara import ScaraModel
 from models.simulation import state_scale
@@ -37,6 +37,7 @@ DT_MAX = 1.2e-5  # s: the search stepper's longest step (1/120 of the wrist mode
 ROWS = 6         # load rows per case and step
 N_ROBOT = 54     # numbers of the linearised robot (`robot_parameters`)
 N_LIMITS = 5     # mode (1: contact, 0: lateral), Fx, Fy, τz, N_max
+N_LAW = len(PARAMETERS)   # a case's contact-law numbers
 
 
 def row_names(mode: str) -> tuple[str, ...]:
@@ -75,7 +76,7 @@ def case_step() -> ca.Function:
     """step(X, [z0, z1], dt, p, r, lim) -> (X_next, rows at the step's start, energy at the
     step's start): one case, X scaled by r's S, p its contact numbers, r the robot's."""
     X, Z, dt = ca.SX.sym("X", 6), ca.SX.sym("Z", 2), ca.SX.sym("dt")
-    p, r, lim = ca.SX.sym("p", 14), ca.SX.sym("r", N_ROBOT), ca.SX.sym("lim", N_LIMITS)
+    p, r, lim = ca.SX.sym("p", N_LAW), ca.SX.sym("r", N_ROBOT), ca.SX.sym("lim", N_LIMITS)
     A, Bd, G = (ca.reshape(r[9 * k:9 * k + 9], 3, 3).T for k in range(3))
     J0, M0 = ca.reshape(r[27:36], 3, 3).T, ca.reshape(r[36:45], 3, 3).T
     K, S = r[45:48], r[48:54]
@@ -106,17 +107,17 @@ def case_step() -> ca.Function:
 
 def carried_step(cases: int) -> tuple[ca.Function, int]:
     """The step of every case as one Function of a carried vector [X (6 cases), dt, P
-    (14 cases), r, lim] and the step's [z0, z1]: what does not change from step to step
+    (N_LAW × cases), r, lim] and the step's [z0, z1]: what does not change from step to step
     rides along in the carry, so that accumulating over the steps copies it instead of
     repeating it for every step. Returns it and the carry's length."""
     step = case_step()
-    nX, nP = 6 * cases, 14 * cases
+    nX, nP = 6 * cases, N_LAW * cases
     size = nX + 1 + nP + N_ROBOT + N_LIMITS
     # MX, so that the cases are a loop over one compiled case step (code of one case's size)
     carry, Z = ca.MX.sym("carry", size), ca.MX.sym("Z", 2)
     X = ca.reshape(carry[:nX], 6, cases)
     dt = carry[nX]
-    P = ca.reshape(carry[nX + 1:nX + 1 + nP], 14, cases)
+    P = ca.reshape(carry[nX + 1:nX + 1 + nP], N_LAW, cases)
     r = carry[nX + 1 + nP:nX + 1 + nP + N_ROBOT]
     lim = carry[size - N_LIMITS:]
     X_next, rows, energy = step.map(cases)(X, Z, dt, P, r, lim)
@@ -282,7 +283,7 @@ def sensitivity_step(directions: int) -> ca.Function:
     step = case_step()
     X, Z, dt = ca.SX.sym("X", 6), ca.SX.sym("Z", 2), ca.SX.sym("dt")
     S, dZ, ddt = (ca.SX.sym(n, m, directions) for n, m in (("S", 6), ("dZ", 2), ("ddt", 1)))
-    p, r, lim = ca.SX.sym("p", 14), ca.SX.sym("r", N_ROBOT), ca.SX.sym("lim", N_LIMITS)
+    p, r, lim = ca.SX.sym("p", N_LAW), ca.SX.sym("r", N_ROBOT), ca.SX.sym("lim", N_LIMITS)
     X_next, rows, energy = step(X, Z, dt, p, r, lim)
     state, seeds = ca.vertcat(X, Z, dt), ca.vertcat(S, dZ, ddt)
     derivative = ca.jtimes(ca.vertcat(X_next, rows, energy), state, seeds)
@@ -326,7 +327,7 @@ def _shooting_values(cases: int, steps: int, coefficients: int, every: int, name
     run = step.mapaccum("accumulated", steps, [0], [0])
     B = clamped_basis(coefficients, np.linspace(0.0, 1.0, steps + 1))
     c, T, h = ca.MX.sym("c", coefficients), ca.MX.sym("T"), ca.MX.sym("h")
-    Pm, rm, lm = ca.MX.sym("P", 14, cases), ca.MX.sym("r", N_ROBOT), ca.MX.sym("lim", N_LIMITS)
+    Pm, rm, lm = ca.MX.sym("P", N_LAW, cases), ca.MX.sym("r", N_ROBOT), ca.MX.sym("lim", N_LIMITS)
     z = h * (ca.DM(B) @ c)       # as in `_shooting`: the same samples to the bit
     carry0 = ca.vertcat(ca.MX.zeros(6 * cases), T / steps, ca.vec(Pm), rm, lm)
     ends, rows, _ = run(carry0, ca.vertcat(z[:-1].T, z[1:].T))
@@ -339,14 +340,14 @@ def _shooting_values(cases: int, steps: int, coefficients: int, every: int, name
 def _shooting(cases: int, steps: int, coefficients: int, every: int, name: str) -> ca.Function:
     n = coefficients + 1
     step = sensitivity_step(n)
-    nX, nS, nP = 6 * cases, 6 * cases * n, 14 * cases
+    nX, nS, nP = 6 * cases, 6 * cases * n, N_LAW * cases
     size = nX + nS + 1 + n + nP + N_ROBOT + N_LIMITS
     carry, Zs = ca.MX.sym("carry", size), ca.MX.sym("Z", 2 + 2 * n)
     at = np.cumsum([0, nX, nS, 1, n, nP, N_ROBOT, N_LIMITS])
     X = ca.reshape(carry[at[0]:at[1]], 6, cases)
     S = ca.reshape(carry[at[1]:at[2]], 6, cases * n)
     dt, ddt = carry[at[2]], ca.reshape(carry[at[3]:at[4]], 1, n)
-    P = ca.reshape(carry[at[4]:at[5]], 14, cases)
+    P = ca.reshape(carry[at[4]:at[5]], N_LAW, cases)
     r, lim = carry[at[5]:at[6]], carry[at[6]:at[7]]
     Z, dZ = Zs[:2], ca.reshape(Zs[2:], 2, n)
     X1, S1, rows, drows, energy, denergy = step.map(cases)(X, S, Z, dZ, dt, ddt, P, r, lim)
@@ -356,7 +357,7 @@ def _shooting(cases: int, steps: int, coefficients: int, every: int, name: str) 
     run = carried.mapaccum("accumulated", steps, [0], [0])
     B = clamped_basis(coefficients, np.linspace(0.0, 1.0, steps + 1))
     c, T, h = ca.MX.sym("c", coefficients), ca.MX.sym("T"), ca.MX.sym("h")
-    Pm, rm, lm = ca.MX.sym("P", 14, cases), ca.MX.sym("r", N_ROBOT), ca.MX.sym("lim", N_LIMITS)
+    Pm, rm, lm = ca.MX.sym("P", N_LAW, cases), ca.MX.sym("r", N_ROBOT), ca.MX.sym("lim", N_LIMITS)
     z = h * (ca.DM(B) @ c)
     # per step, d[z0, z1]/d[c; T] column-major (2, n): z does not depend on T (its samples sit
     # at fixed fractions of T), dt = T / steps does

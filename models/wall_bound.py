@@ -256,6 +256,11 @@ class WallBoundProblem:
         (what the bound uses)."""
         return np.maximum(self.overhang(delta), 0.0) @ self.beta
 
+    def rest_ratio(self) -> float:
+        """The largest load / allowable with the arm at rest in the hole: above 1, the parts
+        at rest already press a wall with more than the allowable, at any speed."""
+        return self._finish(self.rest_energy, self.loads_at(self.rest)).ratio
+
     def bound(self, energy: float, rounds: int = 40, precision: float = 1e-7) -> WallBound:
         """The largest of every judged load over U(Δ) ≤ energy (see the module docstring);
         the dual's bracket on log t narrowed to `precision`."""

@@ -210,6 +210,15 @@ def cycle_figures(comparison: StrategyComparison) -> list[Figure]:
             (plot_cycle_loads, "fig_cycle_loads.png", (comparison.responses(),), {})]
 
 
+def start_line(r: dict) -> str:
+    """One start of the contact optimum: its cycle and verdict, or why it failed."""
+    if r["cycle_s"] is None:
+        return f"{r['start']}: {r['status']}"
+    shared = "" if r.get("refined_with", r["start"]) == r["start"] else \
+        f", refined with {r['refined_with']}"
+    return f"{r['start']}: {r['cycle_s'] * 1e3:.2f} ms ({r['verdict']}{shared})"
+
+
 def print_cycle_table(section: dict) -> None:
     rows = section["strategies"]
     names = list(rows[0]["peak_ratio"])
@@ -224,11 +233,12 @@ def print_cycle_table(section: dict) -> None:
           "the largest bound on every later load ('later'), from the exact simulation; rule: "
           f"{section['assumptions']['safety_rule']}")
     opt = section["contact_optimum"]
-    print(f"contact optimum: {opt['method']}; {opt['solve_s']:.1f} s; starts: " + "; ".join(
-        f"{r['start']}: {r['cycle_s'] * 1e3:.2f} ms ({r['verdict']}"
-        + ("" if r.get("refined_with", r["start"]) == r["start"] else
-           f", refined with {r['refined_with']}") + ")" for r in opt["starts"])
-        + f"; spread of the verified answers {opt['spread_of_verified_answers']:.2%}")
+    if "not_needed" in opt:
+        print(f"contact optimum: not needed: {opt['not_needed']}")
+        return
+    print(f"contact optimum: {opt['method']}; {opt['solve_s']:.1f} s; starts: "
+          + "; ".join(map(start_line, opt["starts"]))
+          + f"; spread of the verified answers {opt['spread_of_verified_answers']:.2%}")
     ref = opt.get("reference")
     if ref:
         print(f"reference: the slowest case alone ({ref['slowest']}) needs "

@@ -24,6 +24,7 @@ import csv
 import platform
 import time
 from contextlib import AbstractContextManager, nullcontext
+from dataclasses import replace
 from importlib.metadata import version
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -33,7 +34,7 @@ import numpy as np
 import scipy
 import yaml
 
-from models.errors import InputError
+from models.errors import InfeasibleError, InputError
 from models.robot import DEFAULT_ROBOT, load_robot
 from models.scara import ScaraModel
 from ocp.problem.cases import Case, build_cases
@@ -174,6 +175,28 @@ def validate(insertion: InsertionTask, task: Task, profiles: list[SampledProfile
     return {p.name: validate_in_contact(insertion, p) for p in profiles}
 
 
+def task_summary(task: Task, robot_path: Path, cases: list[Case]) -> dict:
+    """What summary.yaml says of the inputs: the chamfer, every input used, and per case its
+    misalignment, its loads and its depth."""
+    return {
+        "chamfer_deg": float(np.degrees(task.chamfer)),
+        "task": task.raw,
+        "robot": str(robot_path),
+        "cases": {c.name: {
+            "label": c.label,
+            "misalignment": {"dx_m": float(c.misalignment[0]), "dy_m": float(c.misalignment[1]),
+                             "dtheta_rad": float(c.misalignment[2])},
+            "loads": {"Fx_N": float(c.load_step[0]), "Fy_N": float(c.load_step[1]),
+                      "tau_z_Nm": float(c.load_step[2])},
+            "depth_m": float(c.depth)} for c in cases}}
+
+
+def software() -> dict:
+    return {"python": platform.python_version(), "casadi": casadi.__version__,
+            "numpy": np.__version__, "scipy": scipy.__version__,
+            "matplotlib": version("matplotlib"), "pyyaml": yaml.__version__}
+
+
 def summary(task: Task, robot_path: Path, cases: list[Case], b: Baseline, r: MinTimeResult,
             checks: dict[str, Verification], contact: dict[str, ContactValidation], N: int,
             dynamics: str) -> dict:
@@ -182,23 +205,14 @@ def summary(task: Task, robot_path: Path, cases: list[Case], b: Baseline, r: Min
 
     ref = b.reference
     opt = checks["optimal"]
-    out = {
-        "chamfer_deg": f(np.degrees(task.chamfer)),
-        "task": task.raw,
-        "robot": str(robot_path),
-        "cases": {
-            c.name: {
-                "label": c.label,
-                "misalignment": {"dx_m": f(c.misalignment[0]), "dy_m": f(c.misalignment[1]),
-                                 "dtheta_rad": f(c.misalignment[2])},
-                "loads": {"Fx_N": f(c.load_step[0]), "Fy_N": f(c.load_step[1]),
-                          "tau_z_Nm": f(c.load_step[2])},
-                "depth_m": f(c.depth),
-                "step_crossing_s": f(b.step_crossing[i]),
-                "overshoot_m": {k: f(v) for k, v in
-                                b.responses[i].overshoot(b.curve.crossings[i]).items()},
-                "optimal_violation_m": f(opt.violation[i]),
-            } for i, c in enumerate(cases)},
+    out = task_summary(task, robot_path, cases)
+    for i, c in enumerate(cases):
+        out["cases"][c.name].update({
+            "step_crossing_s": f(b.step_crossing[i]),
+            "overshoot_m": {k: f(v) for k, v in
+                            b.responses[i].overshoot(b.curve.crossings[i]).items()},
+            "optimal_violation_m": f(opt.violation[i])})
+    out.update({
         "worst_case": cases[b.worst].name,
         "H_m": f(b.H),
         "min_curve": {"crossing_s": f(b.min_curve.crossing),
@@ -229,10 +243,8 @@ def summary(task: Task, robot_path: Path, cases: list[Case], b: Baseline, r: Min
         "z_axis_limits": {"applied": task.z_axis_limits,
                           "v_max_m_s": f(b.limits[0]) if task.z_axis_limits else None,
                           "a_max_m_s2": f(b.limits[1]) if task.z_axis_limits else None},
-        "software": {"python": platform.python_version(), "casadi": casadi.__version__,
-                     "numpy": np.__version__, "scipy": scipy.__version__,
-                     "matplotlib": version("matplotlib"), "pyyaml": yaml.__version__},
-    }
+        "software": software(),
+    })
     if b.reference is not b.min_curve:
         out["limited_min_curve"] = {"crossing_s": f(ref.crossing),
                                     "max_violation_m": checks[ref.name].max_violation}
@@ -325,7 +337,8 @@ def print_table(cases: list[Case], b: Baseline, r: MinTimeResult,
           f"violation {opt.max_load_violation:.1e}; fallback {'yes' if r.fallback else 'no'}")
     if contact:
         print("peak contact load / allowable, per case (compliant contact; > 1 is an overload)")
-        print(f"{'profile':<22} " + " ".join(f"{c.name:>6}" for c in cases))
+        names = [r.case.name for r in next(iter(contact.values())).responses]
+        print(f"{'profile':<22} " + " ".join(f"{n[:6]:>6}" for n in names))
         for name, v in contact.items():
             print(f"{name:<22} " + " ".join(f"{x:6.2f}" for x in v.peak_ratio))
         for name, v in contact.items():
@@ -341,10 +354,19 @@ def main(argv: list[str] | None = None) -> int:
     robot_path = args.robot or DEFAULT_ROBOT
     model = ScaraModel(load_robot(robot_path))
     cases = build_cases(task)
-    if not (args.cases_only or args.no_contact or args.no_recommended):
-        check_box_depth(task, cases)
-    b = baseline_of(model, task, cases, args.dt_us / 1e6, say)
-    insertion = None if args.no_contact else insertion_task(model, task, cases)
+    contact = not args.no_contact
+    planned = contact and not args.no_recommended
+    insertion = None if not contact else insertion_task(
+        model, task, cases if args.cases_only or not planned else with_box_corner(task, cases))
+    try:
+        b = baseline_of(model, task, cases, args.dt_us / 1e6, say)
+    except InfeasibleError as exc:
+        if not planned:
+            raise
+        # the plans in the compliant contact do not need the rigid plan: they go on
+        say(f"the rigid plan is infeasible ({exc}); the plans in the compliant contact go on")
+        return without_rigid_plan(args, task, robot_path, cases, insertion, str(exc), say,
+                                  start)
     # the recommended plan's first search (one core) runs beside the rigid plan and the
     # validation; the figures are drawn while the contact simulations run and enter last
     with cap_search(args, insertion, b) as cap:
@@ -371,18 +393,72 @@ def main(argv: list[str] | None = None) -> int:
             print_cycle_table(cycle.summary)
         print_table(cases, b, r, checks, contact, args.N, args.dynamics, args.out, files,
                     time.perf_counter() - start)
-        if steps is not None and len(steps) > 1:
-            print(f"robust plan: {recommended.basis}")
-        if robustness is not None:
-            print(box_line(robustness))
-        optimum = recommended.optimum if recommended is not None else None
-        ref = optimum.reference if optimum is not None else None
-        if ref:
-            print(f"reference: the slowest case alone ({ref['slowest']}) needs "
-                  f"{ref['slowest_cycle_s'] * 1e3:.2f} ms; the optimum of the task's cases "
-                  f"takes {ref['ratio']:.3f} times that ({ref['what']})")
-        if recommended is not None:
-            print(recommended.instruction())
+        print_recommended(recommended, robustness, steps)
+    return 0
+
+
+def with_box_corner(task: Task, cases: list[Case]) -> list[Case]:
+    """The task's cases, and the misalignment box's deepest point where none of them is as
+    deep: the plan handed out is safe over the box, and a plan for shallower cases alone
+    would speed up while that point is still on the chamfer."""
+    from ocp.problem.misalignments import deepest_case
+
+    deepest = deepest_case(task, cases)
+    if deepest in cases:
+        return cases
+    return [*cases, replace(deepest, name="corner",
+                            label="the misalignment box's deepest point")]
+
+
+def print_recommended(recommended, robustness, steps: list[dict] | None) -> None:
+    """The recommended plan's lines: how it was made safe over the box, the box's finding,
+    the per-case reference, and what to program."""
+    if recommended is None:
+        return
+    failed = {k: v for k, v in recommended.parts.items() if not v.startswith(("built", "not"))}
+    for part, why in failed.items():
+        print(f"{part.replace('_', ' ')}: {why}")
+    if steps is not None and len(steps) > 1:
+        print(f"robust plan: {recommended.basis}")
+    if robustness is not None:
+        print(box_line(robustness))
+    elif recommended.box is not None and recommended.box.get("fits_without_touching"):
+        print(f"misalignment box: every point of it fits the hole without touching (its deepest "
+              f"point's chamfer end lies {-recommended.box['deepest_chamfer_end_m'] * 1e6:.3f} "
+              f"µm above first contact): nothing to search")
+    ref = recommended.optimum.reference if recommended.optimum is not None else None
+    if ref:
+        print(f"reference: the slowest case alone ({ref['slowest']}) needs "
+              f"{ref['slowest_cycle_s'] * 1e3:.2f} ms; the optimum of the task's cases "
+              f"takes {ref['ratio']:.3f} times that ({ref['what']})")
+    print(recommended.instruction())
+
+
+def without_rigid_plan(args: argparse.Namespace, task: Task, robot_path: Path,
+                       cases: list[Case], insertion: InsertionTask, reason: str,
+                       say: Progress, start: float) -> int:
+    """The main command where the rigid plan (the paper's, under virtual loads) is infeasible:
+    the recommended plan from the plans in the compliant contact alone (no min-curve, so no
+    paper's strategy made safe: the largest safe constant speed starts the optimiser)."""
+    from ocp.contact_plan.recommended import recommended_plan, robust_plan
+    from ocp.problem.misalignments import MisalignmentBox
+
+    recommended = recommended_plan(insertion, None, args.servo_hz, say,
+                                   reference=args.reference)
+    robustness = steps = None
+    if not args.cases_only:
+        recommended, robustness, steps = robust_plan(insertion, task, None, recommended,
+                                                     MisalignmentBox.of(task), say=say)
+    with staged_output(args.out) as out:
+        data = {**task_summary(task, robot_path, cases),
+                "rigid_plan": {"status": "infeasible", "reason": reason},
+                "software": software()}
+        files = write_outputs(out, args, data, cases, [], None, recommended, robustness, steps,
+                              None)
+    if not args.quiet:
+        print(f"rigid plan (the paper's, under virtual loads): infeasible: {reason}")
+        print(f"wrote {', '.join(files)} to {args.out} ({time.perf_counter() - start:.1f} s)")
+        print_recommended(recommended, robustness, steps)
     return 0
 
 
@@ -391,7 +467,7 @@ def cap_search(args: argparse.Namespace, insertion: InsertionTask | None, b: Bas
     """The recommended plan's first search, on one core, started in a forked process so that
     the rigid plan and the validation's simulations run beside it
     (`recommended.paper_cap_search`); None where no plan is asked."""
-    if insertion is None or args.no_recommended:
+    if insertion is None or args.no_recommended or not insertion.touching:
         return nullcontext()
     from ocp.contact_plan.recommended import paper_cap_search
 
@@ -429,8 +505,9 @@ def plans_in_contact(args: argparse.Namespace, model: ScaraModel, task: Task, ca
 def write_outputs(out: Path, args: argparse.Namespace, data: dict, cases: list[Case],
                   profiles: list[SampledProfile], r: MinTimeResult, recommended, robustness,
                   steps: list[dict] | None, cycle) -> list[str]:
-    """Every file but the figures drawn aside, into `out`; their names."""
-    files = ["summary.yaml", "profiles.csv", "loads.csv"]
+    """Every file but the figures drawn aside, into `out`; their names (no profiles.csv and
+    loads.csv without a rigid plan, `r` None)."""
+    files = ["summary.yaml"] + ([] if r is None else ["profiles.csv", "loads.csv"])
     if cycle is not None:
         data["cycle"] = cycle.summary
         files += write_cycle_outputs(out, cycle, figures=not args.no_figures)
@@ -443,33 +520,17 @@ def write_outputs(out: Path, args: argparse.Namespace, data: dict, cases: list[C
         write_recommended(out / "recommended.csv", recommended)
         files.append("recommended.csv")
         if robustness is not None:
-            from ocp.problem.misalignments import signed
-
             write_samples(out / "box_samples.csv", robustness)
             files.append("box_samples.csv")
             if not args.no_figures:
-                marks = np.array([signed(c) for c in cases])
-                plot_map(out / "fig_box_peaks.png", robustness, robustness.box, marks,
-                         [c.name for c in cases])
+                plot_map(out / "fig_box_peaks.png", robustness, robustness.box,
+                         robustness.cases.points, robustness.case_names)
                 files.append("fig_box_peaks.png")
     (out / "summary.yaml").write_text(yaml.safe_dump(data, sort_keys=False, allow_unicode=True))
-    write_profiles(out / "profiles.csv", profiles)
-    write_loads(out / "loads.csv", cases, r.profile)
+    if r is not None:
+        write_profiles(out / "profiles.csv", profiles)
+        write_loads(out / "loads.csv", cases, r.profile)
     return files
-
-
-def check_box_depth(task: Task, cases: list[Case]) -> None:
-    """Refused before any work: a plan made safe over the box needs the task's cases to
-    reach the box's deepest point (`ocp.contact_plan.recommended.robust_plan`)."""
-    from ocp.problem.misalignments import deepest_case, signed
-
-    deepest = deepest_case(task, cases)
-    if deepest not in cases:
-        d = signed(deepest)
-        raise InputError(f"cases: all shallower than the misalignment box's deepest point "
-                         f"({d[0]:g}, {d[1]:g}, {d[2]:g}) (chamfer end "
-                         f"{deepest.chamfer_end * 1e6:.3f} µm), which the plan handed out must "
-                         f"be safe for; add it as a case, or --cases-only")
 
 
 def box_line(search) -> str:

@@ -195,14 +195,15 @@ CATALOGUE = {
                                 2, ["task.workspace.phi_deg", "400"]),
     # empty or degenerate case lists
     "task no cases": ("cases", [], task({"cases": {}}), 2, ["task.cases", "{}"]),
-    "task cases shallower than the box": ("min_time", [], task({"cases": {"a": {
-        "dx": 1, "dy": 0, "dtheta": 0}}}), 2, ["cases:", "deepest point", "--cases-only"]),
     "task case without misalignment": ("min_time", [], task({"cases": {"z": {"dx": 0, "dy": 0,
                                                                               "dtheta": 0}}}),
                                        2, ["task.cases.z", "no misalignment"]),
     "task case dx 'rho2'": ("cases", [], task({"cases": {"a": {"dx": "rho2", "dy": 0,
                                                                "dtheta": 0}}}),
                             2, ["task.cases.a.dx", "rho2"]),
+    "task no misalignment": ("min_time", [], task({"misalignment": {"d_m": 0.0,
+                                                                      "dtheta_rad": 0.0}}), 2,
+                             ["task.misalignment", "both 0"]),
     "task rho 1.5": ("cycle", [], task({"misalignment": {"rho": 1.5}}), 2,
                      ["task.misalignment.rho", "1.5"]),
     "experiment --case q": ("experiment", ["--case", "q"], None, 2, ["--case", "'q'"]),

@@ -57,7 +57,7 @@ def test_edge_of_safety_is_the_same_bracketed_from_the_top(edge):
     the lattice from a top speed finds the same bracket as the walk up from the start, so
     the same edge to the bit, with less simulated time (∝ Σ 1/v) where the edge lies between
     the two; it lies on the safe side within the tolerance, and an edge below start / 1.5^6
-    is infeasible, either way."""
+    is infeasible, either way; an edge above the top answers the top."""
     asked = []
 
     def peak(v: float) -> float:
@@ -79,6 +79,9 @@ def test_edge_of_safety_is_the_same_bracketed_from_the_top(edge):
     walked = sum(1 / v for v in asked)
     asked.clear()
     down = found(0.5)
+    if edge > 0.5:      # safe up to the top: the top is the answer, nothing asked above it
+        assert down == 0.5 and max(asked) == 0.5
+        return
     assert down == up
     assert edge * (1 - 4e-2) <= down <= edge
     if 1e-4 < edge < 0.5:

@@ -29,6 +29,7 @@ from ocp.contact_plan.strategies import (
     largest_safe_speed,
     speed_edge,
     stop_and_cross_strategy,
+    untouched_strategy,
 )
 from ocp.rigid_plan.baseline import Baseline
 from ocp.rigid_plan.min_time import MinTimeResult
@@ -44,7 +45,7 @@ class StrategyComparison:
     summary: dict
     strategies: list[Strategy]
     task: InsertionTask
-    optimum: ContactOptimum
+    optimum: ContactOptimum | None   # None where nothing touches
 
     def responses(self) -> list[tuple[Strategy, list[ContactResponse]]]:
         return [(s, self.task.responses(s.t, s.z)) for s in self.strategies]
@@ -52,6 +53,8 @@ class StrategyComparison:
     def add_references(self, say=lambda s: None) -> None:
         """Each case's own optimum beside the contact optimum, for a comparison made without
         (`compare_strategies(..., reference=False)`: so that other work can run beside it)."""
+        if self.optimum is None:
+            return
         self.optimum.add_reference(self.task, say=say)
         self.summary["contact_optimum"] = self.optimum.report()
         self.summary["timing_s"]["contact_optimum_s"] = self.optimum.solve_s
@@ -75,15 +78,21 @@ def compare_strategies(task: InsertionTask, b: Baseline, rigid: Callable[[], Min
     constant, paper_safe, cap, (paper, unsafe) = safe_heuristics(
         task, b, stepper, lambda: published_strategies(task, b, rigid))
     timing["heuristic_searches_s"] = time.perf_counter() - t0
-    say(f"contact-consistent optimum: {len(task.cases)} cases in the loop, from the paper's "
-        "made safe")
-    optimum = contact_optimum(task, paper_safe, [constant], say=say, reference=reference)
-    timing["contact_optimum_s"] = optimum.solve_s
+    if task.touching:
+        say(f"contact-consistent optimum: {len(task.cases)} cases in the loop, from the "
+            "paper's made safe")
+        optimum = contact_optimum(task, paper_safe, [constant], say=say, reference=reference)
+        best, report = optimum.strategy, optimum.report()
+        timing["contact_optimum_s"] = optimum.solve_s
+    else:   # nothing to optimise against: the z axis's own fastest move
+        optimum, best = None, untouched_strategy(task)
+        report = {"not_needed": "every case fits the hole without touching: the z axis's "
+                                "fastest move from the start height to the final depth"}
 
     say("verification: every strategy through the exact contact, every case, the safety rule")
     t0 = time.perf_counter()
     strategies = [(constant, "constant speed"), (paper, "paper"), (paper_safe, "paper, safe"),
-                  (unsafe, "rigid optimum"), (optimum.strategy, "contact optimum")]
+                  (unsafe, "rigid optimum"), (best, "contact optimum")]
     names = [c.name for c in task.cases]
     # the full simulations (the figures and the later peaks), every strategy's cases at once
     simulate_strategies(task, [s for s, _ in strategies])
@@ -111,7 +120,7 @@ def compare_strategies(task: InsertionTask, b: Baseline, rigid: Callable[[], Min
                               "later simulated peaks stay under the bound",
         },
         "strategies": rows,
-        "contact_optimum": optimum.report(),
+        "contact_optimum": report,
         "saving_vs_paper_made_safe": float(1.0 - rows[4]["cycle_s"] / paper_cycle),
         "saving_vs_best_safe_heuristic": float(1.0 - rows[4]["cycle_s"] / best_heuristic),
         "timing_s": timing,
@@ -157,7 +166,8 @@ def safe_heuristics(task: InsertionTask, b: Baseline, stepper: ContactStepper,
     constant = largest_safe_speed(task, edge=speed)
     constant.name = f"constant speed {constant.contact_speed * 1e3:.3f} mm/s"
     paper_safe, cap = largest_safe_cap(task, b.min_curve, b.H, edge=cap)
-    paper_safe.name = f"paper, made safe (crossing capped at {cap * 1e3:.3f} mm/s)"
+    paper_safe.name = ("paper, made safe (safe as published)" if cap == float("inf") else
+                       f"paper, made safe (crossing capped at {cap * 1e3:.3f} mm/s)")
     return constant, paper_safe, cap, value
 
 

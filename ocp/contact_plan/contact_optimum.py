@@ -132,11 +132,18 @@ _WORKER: dict = {}
 
 @dataclass
 class Coarse:
-    """One start's first stage: its answer on the coarse family."""
+    """One start's first stage: its answer on the coarse family (None, with the reason, if
+    the solve failed)."""
 
     start: str
     start_cycle_s: float
-    solution: OCPSolution
+    solution: OCPSolution | None
+    failure: str = ""
+
+
+# what a start's solve or verification may fail with, which does not stop the other starts: a
+# simulation that gives up (SimulationError is an InfeasibleError) or CasADi's solver errors
+START_FAILURES = (InfeasibleError, RuntimeError)
 
 
 def first_stage(ocps: list[ContactOCP], start: str, x0: np.ndarray) -> Coarse:
@@ -163,17 +170,32 @@ def last_stages(ocps: list[ContactOCP], coarse: Coarse
 
 
 def _first_stage(item: tuple[str, np.ndarray]) -> Coarse:
-    """In a worker process, or here."""
-    return first_stage(_WORKER["ocps"], *item)
+    """In a worker process, or here; a failure is the start's, recorded with its reason."""
+    ocps: list[ContactOCP] = _WORKER["ocps"]
+    start, x0 = item
+    try:
+        return first_stage(ocps, start, x0)
+    except START_FAILURES as exc:
+        return Coarse(start, float(ocps[0].cycle(x0)), None, failure_reason(exc))
 
 
-def _last_stages(coarse: Coarse) -> tuple[OCPSolution | None, Strategy, Verdict]:
-    """The later stages, then the rule on the answer (in a worker process, or here)."""
+def _last_stages(coarse: Coarse) -> tuple[OCPSolution | None, Strategy, Verdict] | str:
+    """The later stages, then the rule on the answer (in a worker process, or here); a
+    failure's reason instead if they fail."""
     ocps: list[ContactOCP] = _WORKER["ocps"]
     task = ocps[0].task
     task.workers = _WORKER.get("inner_workers", task.workers)
-    solution, s = last_stages(ocps, coarse)
-    return solution, s, task.verdict(s.t, s.z)
+    try:
+        solution, s = last_stages(ocps, coarse)
+        return solution, s, task.verdict(s.t, s.z)
+    except START_FAILURES as exc:
+        return failure_reason(exc)
+
+
+def failure_reason(exc: BaseException) -> str:
+    """A failure's one line: CasADi's several-line errors as their last line."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return lines[-1] if lines else type(exc).__name__
 
 
 def same_coarse_answers(answers: list[np.ndarray], tol: float = SAME_COARSE) -> list[int]:
@@ -191,10 +213,16 @@ def same_coarse_answers(answers: list[np.ndarray], tol: float = SAME_COARSE) -> 
     return same
 
 
-def _run(coarse: Coarse, fine: tuple[OCPSolution | None, Strategy, Verdict],
+def _run(coarse: Coarse, fine: tuple[OCPSolution | None, Strategy, Verdict] | str | None,
          refined_with: str) -> Run:
     """A start's record: its own first stage, the later stages' solve (shared with the
-    start `refined_with` if their coarse answers were the same) and the verdict."""
+    start `refined_with` if their coarse answers were the same) and the verdict; or where
+    its solve failed, why (`fine` is then the reason, or None if its first stage failed)."""
+    if coarse.solution is None or isinstance(fine, str):
+        why = coarse.failure if coarse.solution is None else fine
+        return Run(coarse.start, coarse.start_cycle_s,
+                   {"status": f"failed: {why}", "success": False, "refined_with": refined_with,
+                    "cycle_s": None, "verdict": None}, None, None)
     last, s, verdict = fine
     own = coarse.solution
     solution = replace(own) if last is None else replace(
@@ -229,17 +257,23 @@ def contact_optimum(task: InsertionTask, start: Strategy, others: list[Strategy]
     # the starts share the processes; within one, the exact simulation runs its cases in turn
     _WORKER["ocps"] = ocps
     coarse = in_parallel(_first_stage, items, workers)
-    same = same_coarse_answers([c.solution.x for c in coarse])
-    distinct = sorted(set(same))
+    solved = [k for k, c in enumerate(coarse) if c.solution is not None]
+    same = dict(zip(solved, (solved[j] for j in
+                             same_coarse_answers([coarse[k].solution.x for k in solved]))))
+    distinct = sorted(set(same.values()))
     # the distinct answers share the processes; within one, the exact simulation runs its
     # cases in turn (all of them if a single answer is left)
     _WORKER["inner_workers"] = 1 if min(workers, len(distinct)) > 1 else task.workers
     fine = dict(zip(distinct, in_parallel(_last_stages, [coarse[j] for j in distinct],
                                           workers)))
-    runs = [_run(c, fine[j], coarse[j].start) for c, j in zip(coarse, same)]
+    runs = [_run(c, fine.get(same.get(k)), coarse[same.get(k, k)].start)
+            for k, c in enumerate(coarse)]
     for r in runs:
         shared = "" if r.report["refined_with"] == r.start else \
             f" (the coarse optimum of {r.report['refined_with']}, refined once)"
+        if r.strategy is None:
+            say(f"  from {r.start}: {r.report['status']}")
+            continue
         say(f"  from {r.start}: {r.report['status']}, {r.report['iterations']} iterations, "
             f"cycle {r.report['cycle_s'] * 1e3:.2f} ms, {r.verdict.status if r.verdict else '-'}"
             + shared)

@@ -59,6 +59,18 @@ class InsertionTask:
         return max(0.0, *(c.chamfer_end for c in self.cases))
 
     @property
+    def touching(self) -> list[Case]:
+        """The cases that touch the chamfer (h_c > 0); the others fit the hole as they come."""
+        return [c for c in self.cases if c.chamfer_end > 0.0]
+
+    def overloaded_at_rest(self) -> list[tuple[Case, float]]:
+        """The cases whose parts, at rest in the hole (the hand deflected until the peg rests
+        on the walls), already press a wall or turn the hand with more than the allowable:
+        no motion can be safe for them. Each with its ratio."""
+        found = [(c, self.rule.bound_problem(c).rest_ratio()) for c in self.touching]
+        return [(c, r) for c, r in found if r > 1.0]
+
+    @property
     def final_depth(self) -> float:
         """Where the insertion ends, at rest: h_c + L, m."""
         return self.chamfer_end + self.insertion_depth
@@ -132,7 +144,8 @@ class InsertionTask:
                                       settle=self.rule.horizon, report_dt=REPORT_DT,
                                       workers=self.workers,
                                       read_until=[T + 10 * REPORT_DT for T in in_hole],
-                                      later_dt=LATER_REPORT_DT)
+                                      later_dt=LATER_REPORT_DT, lean=not horizon)
         for (t, z), T, responses in zip(profiles, in_hole, simulated):
+            # a verdict alone keeps no responses: a slow profile's are gigabytes
             self._simulated[(t.tobytes() + z.tobytes(), horizon)] = (
-                responses, self.rule.judge(responses, T))
+                responses if horizon else None, self.rule.judge(responses, T))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+from scipy.optimize import brentq
 
 from models.errors import InputError
 
@@ -48,12 +49,9 @@ def approach_time(v_c, height: float, v_max: float, a_max: float):
     return float(out) if isinstance(v_c, (int, float)) else out
 
 
-def in_hole_move(distance: float, v0: float, v_max: float, a_max: float, dt: float
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """The fastest move over `distance` from speed v0 (≥ 0) to rest with ż ≤ v_max,
-    |z̈| ≤ a_max: accelerate (or not), cruise at v_max if reached, brake to rest. Returns its
-    samples (t, z) from t = 0, z = 0, every dt at most, ending at rest at `distance`. A start
-    too fast to stop within the distance brakes at once and ends past it."""
+def _fastest_stop(distance: float, v0: float, v_max: float, a_max: float):
+    """The fastest move over `distance` from speed v0 to rest: its phases' durations
+    (accelerate, cruise, brake) and z(s) in closed form."""
     v0 = min(max(v0, 0.0), v_max)
     peak = min(v_max, np.sqrt(a_max * distance + 0.5 * v0**2))
     t1 = max(peak - v0, 0.0) / a_max                  # accelerate
@@ -61,17 +59,46 @@ def in_hole_move(distance: float, v0: float, v_max: float, a_max: float, dt: flo
     t3 = peak / a_max                                 # brake
     d3 = peak**2 / (2.0 * a_max)
     t2 = max(distance - d1 - d3, 0.0) / peak if peak > 0.0 else 0.0
-    total = t1 + t2 + t3
-    t = np.unique(np.r_[np.arange(0.0, total, dt), t1, t1 + t2, total])
-    t = t[np.r_[np.diff(t) > 1e-6 * dt, True]]      # no sliver beside a breakpoint
 
-    def z_at(s: np.ndarray) -> np.ndarray:
+    def z_at(s):
         a = np.minimum(s, t1)
         b = np.clip(s - t1, 0.0, t2)
         c = np.clip(s - t1 - t2, 0.0, t3)
         return (v0 * a + 0.5 * a_max * a**2 + peak * b + peak * c - 0.5 * a_max * c**2)
 
+    def v_at(s):
+        return v0 + a_max * np.minimum(s, t1) - a_max * np.clip(s - t1 - t2, 0.0, t3)
+
+    return (t1, t2, t3), z_at, v_at
+
+
+def in_hole_move(distance: float, v0: float, v_max: float, a_max: float, dt: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The fastest move over `distance` from speed v0 (≥ 0) to rest with ż ≤ v_max,
+    |z̈| ≤ a_max: accelerate (or not), cruise at v_max if reached, brake to rest. Returns its
+    samples (t, z) from t = 0, z = 0, every dt at most, ending at rest at `distance`. A start
+    too fast to stop within the distance brakes at once and ends past it."""
+    (t1, t2, t3), z_at, _ = _fastest_stop(distance, v0, v_max, a_max)
+    total = t1 + t2 + t3
+    t = np.unique(np.r_[np.arange(0.0, total, dt), t1, t1 + t2, total])
+    t = t[np.r_[np.diff(t) > 1e-6 * dt, True]]      # no sliver beside a breakpoint
     return t, z_at(t)
+
+
+def rest_to_rest_move(distance: float, through: float, v_max: float, a_max: float, dt: float
+                      ) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """The z axis's fastest move over `distance` from rest to rest (`rest_to_rest_time` long),
+    sampled every dt at most and at the instant it passes `through` (0 ≤ through ≤
+    distance): its samples (t, z) from t = 0, z = 0, that instant, s, and the speed then."""
+    (t1, t2, t3), z_at, v_at = _fastest_stop(distance, 0.0, v_max, a_max)
+    total = t1 + t2 + t3
+    at = 0.0 if through <= 0.0 else total if through >= distance else float(
+        brentq(lambda s: float(z_at(s)) - through, 0.0, total, xtol=1e-15, rtol=1e-15))
+    t = np.unique(np.r_[np.arange(0.0, total, dt), t1, t1 + t2, at, total])
+    t = t[np.r_[np.diff(t) > 1e-6 * dt, True] | (t == at)]
+    z = z_at(t)
+    z[t == at] = through
+    return t, z, at, float(v_at(at))
 
 
 def approach_profile(height: float, v_c: float, v_max: float, a_max: float, dt: float

@@ -55,8 +55,10 @@ class MisalignmentBox:
         return self.lower + np.asarray(points, float) * (self.upper - self.lower)
 
     def unit(self, points: np.ndarray) -> np.ndarray:
-        """The inverse of `scaled`."""
-        return (np.asarray(points, float) - self.lower) / (self.upper - self.lower)
+        """The inverse of `scaled` (0 along a direction the box does not extend in)."""
+        width = self.upper - self.lower
+        return np.divide(np.asarray(points, float) - self.lower, width,
+                         out=np.zeros(np.broadcast(points, width).shape), where=width > 0.0)
 
     def clip(self, points: np.ndarray) -> np.ndarray:
         return np.clip(points, self.lower, self.upper)

@@ -136,13 +136,18 @@ def parse_task(raw: dict) -> Task:
 
     mis = raw["misalignment"]
     check_keys(mis, {"d_m", "rho", "dtheta_rad"}, set(), "task.misalignment")
-    d = _positive(mis["d_m"], "task.misalignment.d_m")
+    d = number(mis["d_m"], "task.misalignment.d_m")
+    if d < 0.0:
+        raise InputError(f"task.misalignment.d_m: must not be negative, got {d:g}")
     rho = number(mis["rho"], "task.misalignment.rho")
     if not 0.0 <= rho <= 1.0:
         raise InputError(f"task.misalignment.rho: must lie in [0, 1], got {rho:g}")
     dtheta = number(mis["dtheta_rad"], "task.misalignment.dtheta_rad")
     if not 0.0 <= dtheta < np.pi / 4:
         raise InputError(f"task.misalignment.dtheta_rad: must lie in [0, pi/4), got {dtheta:g}")
+    if d == 0.0 and dtheta == 0.0:
+        raise InputError("task.misalignment: d_m and dtheta_rad are both 0: no misalignment "
+                         "to plan for")
 
     loads = raw["loads"]
     check_keys(loads, {"mode", "normal_max_N", "mu", "Fx_N", "Fy_N", "tau_z_Nm"}, set(),
