@@ -360,19 +360,20 @@ def simulate_contact(model: ScaraModel, cases: list[MisalignedPeg], law: Contact
                      limits: LoadLimits, t: np.ndarray, z: np.ndarray, settle: float = 0.0,
                      report_dt: float | None = None, linear: bool = False,
                      reltol: float = CONTACT_RELTOL, until: float | None = None,
-                     workers: int = 1) -> list[ContactResponse]:
+                     workers: int = 1, method: str = CONTACT_METHOD) -> list[ContactResponse]:
     """Every case under the commanded insertion z (samples at t, linear in between, held
     after the last), the robot at rest at θ0 at t[0], over the profile and `settle` seconds
     after it (or `until` that time, if given), reported every `report_dt` (default: a tenth
     of the sample spacing, at most 2 µs); the cases share `workers` processes.
 
-    Each case is integrated on its own by CVODES (Adams-Moulton, `CONTACT_METHOD`) with the
+    Each case is integrated on its own by CVODES (Adams-Moulton, `CONTACT_METHOD`, or
+    `method`: "bdf" for a second judgement) with the
     profile inside the right-hand side as a linear interpolant, so nothing restarts at the
     samples. The law is continuous (a corner's force starts from zero, the moment passes
     through alignment linearly, the edge is rounded): its switches are kinks, which the
     error control resolves by shortening its steps across them to the tolerance."""
     return simulate_contacts(model, cases, law, limits, [(t, z, until)], settle, report_dt,
-                             linear, reltol, workers)[0]
+                             linear, reltol, workers, method=method)[0]
 
 
 def simulate_contacts(model: ScaraModel, cases: list[MisalignedPeg], law: ContactLaw,
@@ -381,7 +382,8 @@ def simulate_contacts(model: ScaraModel, cases: list[MisalignedPeg], law: Contac
                       settle: float = 0.0, report_dt: float | None = None, linear: bool = False,
                       reltol: float = CONTACT_RELTOL, workers: int = 1,
                       read_until: list[float] | None = None, later_dt: float | None = None,
-                      lean: bool = False) -> list[list[ContactResponse]]:
+                      lean: bool = False, method: str = CONTACT_METHOD
+                      ) -> list[list[ContactResponse]]:
     """`simulate_contact` of several profiles (t, z, until), every case of each: the
     profiles' cases share the `workers` processes at once, in order, so that no process
     waits for another profile's last case. The numbers are each case's alone (every case is
@@ -391,7 +393,7 @@ def simulate_contacts(model: ScaraModel, cases: list[MisalignedPeg], law: Contac
     (`_ProfileRun.response`)."""
     read_until = read_until or [None] * len(profiles)
     runs = [_ProfileRun(model, law, limits, np.asarray(t, float), np.asarray(z, float), settle,
-                        report_dt, linear, reltol, until, fine, later_dt)
+                        report_dt, linear, reltol, until, fine, later_dt, method)
             for (t, z, until), fine in zip(profiles, read_until)]
     jobs = [(k, c) for k, _ in enumerate(runs) for c in cases]
     out: list[list[ContactResponse | None]] = [[None] * len(cases) for _ in runs]
@@ -424,8 +426,9 @@ class _ProfileRun:
     def __init__(self, model: ScaraModel, law: ContactLaw, limits: LoadLimits, t: np.ndarray,
                  z: np.ndarray, settle: float, report_dt: float | None, linear: bool,
                  reltol: float, until: float | None, read_until: float | None = None,
-                 later_dt: float | None = None):
+                 later_dt: float | None = None, method: str = CONTACT_METHOD):
         self.model, self.law, self.limits, self.reltol = model, law, limits, reltol
+        self.method = method
         end = t[-1] + settle if until is None else float(until)
         spacing = float(np.min(np.diff(t))) if len(t) > 1 else end
         dt = report_dt or min(spacing / 10.0, 2e-6)
@@ -450,7 +453,7 @@ class _ProfileRun:
         dae = {"t": self.tau, "x": self.X,
                "ode": self.f.ode(S * self.X, self.u, ca.DM(p), ca.DM(self.r)) / S}
         options = {"reltol": self.reltol, "abstol": 1e-13 * self.reltol / 1e-11,
-                   "max_num_steps": 10**7, "linear_multistep_method": CONTACT_METHOD}
+                   "max_num_steps": 10**7, "linear_multistep_method": self.method}
         sim = ca.integrator(f"contact_{c.name}", "cvodes", dae, grid[0], list(grid[1:]), options)
         x0 = ca.MX.sym("x0", 6)
         # called on numpy memory: the states of every report time (six per 2 µs) would

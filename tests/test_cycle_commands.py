@@ -4,9 +4,11 @@ load with the contact optimum's tests)."""
 
 from __future__ import annotations
 
+import csv
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import yaml
 from conftest import ROOT
@@ -19,11 +21,35 @@ def one_case_task(tmp_path) -> str:
     return str(path)
 
 
+def profiles_of(path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    names = dict.fromkeys(r["strategy"] for r in rows)
+    return {n: tuple(np.array([float(r[k]) for r in rows if r["strategy"] == n])
+                     for k in ("t_s", "z_m")) for n in names}
+
+
+def bdf_task(task_file: str):
+    """The task's insertion judged by BDF at 1e-11 (the product's exact simulation is Adams
+    at 1e-9), nothing simulated shared with the command."""
+    from models.robot import load_robot
+    from models.scara import ScaraModel
+    from ocp.contact_plan.insertion import InsertionTask
+    from ocp.problem.cases import build_cases
+    from ocp.problem.task import load_task
+
+    task = load_task(task_file)
+    base = InsertionTask.of(ScaraModel(load_robot()), task, build_cases(task))
+    return InsertionTask(base.model, base.cases, base.law, base.limits, base.height,
+                         base.insertion_depth, base.v_max, base.a_max, base.workers,
+                         reltol=1e-11, method="bdf")
+
+
 def test_cycle_study_compares_the_strategies(tmp_path):
     """`python -m studies.cycle` (case a alone, to keep it short): the contact optimum is
-    safe and no slower than any safe strategy it is compared with; the verdicts follow the
-    rule (safe exactly when every ratio, simulated or bounded, is at most 1.0), the rigid
-    plans are flagged as overloading."""
+    safe and no slower than any safe strategy it is compared with; every strategy's verdict
+    and worst ratio are those a second judgement gives its written profile (BDF at 1e-11 on
+    a fresh task); the rigid plans are flagged as overloading."""
     out = tmp_path / "cycle"
     p = subprocess.run([sys.executable, "-m", "studies.cycle", "--task", one_case_task(tmp_path),
                         "--out", str(out)], cwd=ROOT, capture_output=True, text=True,
@@ -33,9 +59,14 @@ def test_cycle_study_compares_the_strategies(tmp_path):
     rows = {r["kind"]: r for r in data["strategies"]}
     optimum = rows["contact optimum"]
     assert optimum["safe"] and optimum["worst_ratio"] <= 1.0
+    profiles = profiles_of(out / "cycle_profiles.csv")
+    fresh = bdf_task(one_case_task(tmp_path))
     for r in data["strategies"]:
-        assert r["safe"] == (r["worst_ratio"] <= 1.0)
-        assert r["safe"] == (r["verdict"] == "safe")
+        # judged again from the written profile, by BDF at 1e-11 on a fresh task
+        t, z = profiles[r["strategy"]]
+        again = fresh.verdict(t, z)
+        assert again.status == r["verdict"], r["strategy"]
+        assert again.peaks.max() == pytest.approx(r["worst_ratio"], rel=1e-4)
         for name, later in r["later_simulated_peak_ratio"].items():
             assert later <= r["later_bound_ratio"][name] * (1 + 1e-9)
         if r["safe"]:

@@ -306,7 +306,7 @@ def test_optimum_under_z_axis_limits_is_admissible(model, robot):
     b = plan_baseline(model, cases, v_max=robot.v_max, a_max=robot.a_max)
     planner = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=50, linear=True)
     r = planner.plan(b)
-    assert r.solution.success, r.status
+    assert r.solution.success and not r.fallback, r.status
     assert r.crossing <= b.reference.crossing * (1 + 1e-6)
     check = verify(model, cases, r.profile)
     assert check.max_violation < 1e-9 and check.max_load_violation == 0.0
@@ -383,7 +383,7 @@ def test_optimum_with_a_compliant_gripper_is_verified(robot):
     cases = build_cases(load_task())
     b = plan_baseline(model, cases)
     r = MinTimePlanner(model, cases, b.H, b.reference.crossing, N=60).plan(b)
-    assert r.solution.success, r.status
+    assert r.solution.success and not r.fallback, r.status
     assert r.crossing <= b.reference.crossing * (1 + 1e-6)
     check = verify(model, cases, r.profile)
     assert check.max_violation < 1e-9 and check.max_load_violation == 0.0

@@ -11,6 +11,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
@@ -165,6 +166,35 @@ def test_no_load_above_first_contact(peg, law, z, zdot, rate):
     assert np.all(np.abs(out[Outputs.w]) <= 1e-20)
     assert abs(out[Outputs.reaction]) <= 1e-20
     assert np.all(np.abs(out[Outputs.normal]) <= 1e-20)
+
+
+@FAST
+@given(peg=pegs(), law=laws, j=st.sampled_from([0, 1]), frac=st.floats(-0.5, 1.5),
+       delta=st.lists(st.floats(-3e-4, 3e-4), min_size=3, max_size=3),
+       rate=st.lists(small, min_size=3, max_size=3), zdot=st.floats(0.0, 0.1))
+def test_the_far_side_pushes_as_the_near_side_at_the_same_overhang(peg, law, j, frac, delta,
+                                                                   rate, zdot):
+    """Mirror the hand's deflection in direction j about the misalignment (Δ_j → 2 d_j/s_j −
+    Δ_j, its rate with it): the residual offset e_j changes sign, so the far side (j, −)
+    reaches past its edge as far as the near side (j, +) did, and takes the same normal
+    force, on the face or the wall (z anywhere from above the chamfer to below its edge);
+    its lateral force on the peg is the same, toward the centre from the other side."""
+    peg = dataclasses.replace(peg, clearance=min(peg.clearance, 0.5 * peg.misalignment[j]))
+    delta, rate = np.array(delta), np.array(rate)
+    mirrored, mirrored_rate = delta.copy(), rate.copy()
+    mirrored[j] = 2.0 * peg.misalignment[j] / peg.signs[j] - delta[j]
+    mirrored_rate[j] = -rate[j]
+    z = frac * peg.chamfer_end
+    near = loads_at(peg, law, delta, rate, z, zdot)
+    far = loads_at(peg, law, mirrored, mirrored_rate, z, zdot)
+    plus, minus = 2 * j, 2 * j + 1            # SIDES: x+, x-, y+, y-
+    scale = max(abs(near[Outputs.normal][plus]), 1e-9)
+    assert far[Outputs.normal][minus] == pytest.approx(near[Outputs.normal][plus], rel=1e-9,
+                                                        abs=1e-12 * scale)
+    assert far[Outputs.lateral][minus] == pytest.approx(near[Outputs.lateral][plus], rel=1e-9,
+                                                         abs=1e-12 * scale)
+    assert far[Outputs.overhang][minus] == pytest.approx(near[Outputs.overhang][plus],
+                                                          rel=1e-12, abs=1e-18)
 
 
 @FAST

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models.contact_stepper import CASE_MEMO, ContactStepper
+from models.contact_stepper import CASE_MEMO, ContactStepper, row_names
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.recommended import Recommendation, robust_plan, slowed, whole_motion
 from ocp.contact_plan.robustness import (
@@ -132,6 +132,50 @@ def test_climbs_side_by_side_are_each_the_climb_alone(insertion, task, fast):
     assert max(v for _, v, _ in alone) > 1.0      # the climbs reach points over the allowable
 
 
+class PlantedLandscape(ContactChecker):
+    """A checker whose ratio is a landscape planted in the box's unit cube: a bump of height
+    1.30 at `worst` and its mirror image across dy = 0 and dθz = 0, 1.10 high; nothing
+    simulated. The search's machinery (samples, lattice, climbs side by side, stacks in
+    forked workers) runs on it as on the real one."""
+
+    WORST, MIRROR = 1.30, 1.10
+
+    def __init__(self, insertion, task, fast, worst: np.ndarray):
+        super().__init__(insertion, task, fast, bounds=False)
+        self.worst_unit = np.asarray(worst, float)
+        self.mirror_unit = np.array([worst[0], 1.0 - worst[1], 1.0 - worst[2]])
+        self.box = MisalignmentBox.of(task)
+
+    def landscape(self, points: np.ndarray) -> np.ndarray:
+        u = self.box.unit(points)
+        near = self.WORST - 4.0 * np.sum((u - self.worst_unit) ** 2, axis=1)
+        far = self.MIRROR - 4.0 * np.sum((u - self.mirror_unit) ** 2, axis=1)
+        return np.maximum(near, far)
+
+    def _stack(self, cases, size, bounds, warm=None):
+        ratio = self.landscape(np.array([signed(c) for c in cases]))
+        rows = np.zeros((len(cases), len(row_names(self.task.limits.mode))))
+        rows[:, 0] = ratio
+        return rows, np.zeros(len(cases)), np.zeros(len(cases))
+
+
+@pytest.mark.parametrize("worst", [(0.80, 0.15, 0.30), (0.25, 0.70, 0.90)])
+def test_the_box_search_finds_a_planted_worst_point_not_its_mirror(insertion, task, fast,
+                                                                   worst):
+    """A worst point planted in a mixed-sign orthant (dx > 0, dy < 0, dθz < 0; and dx < 0,
+    dy > 0, dθz > 0), its mirror image across dy = 0 and dθz = 0 a lower bump elsewhere: the
+    real search (256 samples, the lattice, three climbs) ends within 0.02 of the box's unit
+    size of the planted point, at its height to 1e-3, not at the mirror."""
+    box = MisalignmentBox.of(task)
+    checker = PlantedLandscape(insertion, task, fast, np.array(worst))
+    found = search_contact(checker, box, exact=False)
+    reached = box.unit(found.worst.points[0])
+    assert np.linalg.norm(reached - checker.worst_unit) <= 0.02
+    assert found.worst_ratio == pytest.approx(PlantedLandscape.WORST, abs=1e-3)
+    assert np.sign(found.worst.points[0]).tolist() == np.sign(
+        box.scaled(checker.worst_unit)).tolist()
+
+
 def test_contact_search_finds_the_worst_of_a_brute_force_grid(insertion, task, fast):
     """Through the stepper, the simulated peak (no bound: cheap): 16 samples, the box's
     lattice and two climbs reach the worst of a 5 × 5 × 3 grid of the box to 1 %, which lies
@@ -150,7 +194,7 @@ def test_stacked_peaks_of_the_eight_cases_are_their_own(model, task, cases, inse
     """The eight cases as points of the box, stacked with 16 samples (two stacks, the last
     padded), give the peaks of the eight simulated alone; the bound is the rule's; and for
     case a and the deepest case the exact simulation (the per-case peaks the cycle study
-    reports) agrees to 1 %."""
+    reports) agrees to three times the gap measured (peaks 0.1 %, bounds 0.04 %)."""
     checker = ContactChecker(insertion, task, fast, chunk=16)
     points = np.vstack([[signed(c) for c in cases],
                         sobol_points(MisalignmentBox.of(task), 16)])
@@ -168,9 +212,9 @@ def test_stacked_peaks_of_the_eight_cases_are_their_own(model, task, cases, inse
                          insertion.limits, insertion.height, insertion.insertion_depth,
                          insertion.v_max, insertion.a_max, insertion.workers)
     verdict = pair.verdict(fast.t, fast.z)
-    for v, k in zip(verdict.cases, (0, 7)):
-        assert stacked.peak[k] == pytest.approx(v.peak_ratio, rel=0.01)
-        assert stacked.bound[k] == pytest.approx(v.bound.ratio, rel=0.01)
+    for v, k in zip(verdict.cases, (0, 7)):     # measured: 1.05e-3 and 4.4e-4, times three
+        assert stacked.peak[k] == pytest.approx(v.peak_ratio, rel=3e-3)
+        assert stacked.bound[k] == pytest.approx(v.bound.ratio, rel=1.5e-3)
 
 
 def test_a_remembered_case_is_the_case_simulated_with_the_others(model, task, cases,

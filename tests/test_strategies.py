@@ -83,7 +83,8 @@ def test_edge_of_safety_is_the_same_bracketed_from_the_top(edge):
         assert down == 0.5 and max(asked) == 0.5
         return
     assert down == up
-    assert edge * (1 - 4e-2) <= down <= edge
+    # Brent's root within rtol = 1 %, stepped once by 1 − 2 rtol if it lies above: within 2 %
+    assert edge * (1 - 2e-2) <= down <= edge
     if 1e-4 < edge < 0.5:
         assert sum(1 / v for v in asked) < walked
 
@@ -223,6 +224,6 @@ def test_the_verdict_holds_at_tenfold_tolerances_and_for_a_case_alone(model):
     status, numbers = judged(insertion.cases, CONTACT_RELTOL)
     tight_status, tight = judged(insertion.cases, CONTACT_RELTOL / 10)
     alone_status, alone = judged(insertion.cases[:1], CONTACT_RELTOL)
-    assert status == tight_status == alone_status
+    assert status == tight_status == alone_status == "safe"
     np.testing.assert_allclose(tight, numbers, rtol=1e-6)   # measured 1.3e-8
     np.testing.assert_allclose(alone, numbers[:1], rtol=1e-12)

@@ -69,7 +69,9 @@ def test_a_local_cluster_of_two_workers_solves_every_point_as_one_process_does(r
         alone = solver(p)
         assert r["status"] == alone["status"] == "ok"
         assert r["T_opt_s"] == pytest.approx(alone["T_opt_s"], rel=1e-9)
+        # never worse than the baseline, and not because the solve failed and fell back to it
         assert r["T_opt_s"] <= r["T_min_s"] * (1 + 1e-6) and r["max_violation_m"] < 1e-9
+        assert not r["fallback"] and r["ipopt_status"] == "Solve_Succeeded"
     assert 1 <= sum(r["nlp_built"] for r in rows) <= 2
     firsts = {run[0][0] for run in stretches(POINTS, 2)}
     assert all(r["warm_started"] == (i not in firsts) for i, r in enumerate(rows))
@@ -247,7 +249,7 @@ def test_a_worker_killed_midway_is_retried_once_then_its_points_are_recorded(kil
             assert "KilledWorker" in r["message"]
         else:
             assert r["status"] == "ok", r
-            assert r["T_opt_s"] <= r["T_min_s"] * (1 + 1e-6)
+            assert r["T_opt_s"] <= r["T_min_s"] * (1 + 1e-6) and not r["fallback"]
 
 
 def test_the_local_workers_leave_out_the_heartbeat_lost_to_the_stop_and_nothing_else():

@@ -270,9 +270,12 @@ class OCPSolution:
     rounds: int
     strategy: Strategy | None = None
     verdict: Verdict | None = None
+    margin: float = MARGIN       # the margin it was solved within (widened where measured)
+    gap: dict | None = None      # per case, the exact simulation's ratio less the optimiser's
 
     def report(self) -> dict:
         return {"start": self.start, "status": self.status, "success": self.success,
+                "margin": self.margin, "gap_to_exact": self.gap,
                 "iterations": self.iterations, "solve_s": self.solve_s,
                 "screened_rows": self.screened_rows, "screening_rounds": self.rounds,
                 "cycle_s": self.cycle_s,
@@ -369,6 +372,15 @@ class ContactOCP:
 
     def energies(self, x: np.ndarray) -> np.ndarray:
         return np.array(self.shoot(x)).ravel()[self.shoot.n_rows:]
+
+    def case_ratios(self, x: np.ndarray) -> np.ndarray:
+        """Per case, what the optimiser sees of the rule's ratio at x: the in-loop
+        simulation's largest load row, or its energy at T on the rule's scale
+        (`SafetyRule.energy_ratio`), whichever is larger."""
+        rows = self.rows(x).reshape(ROWS, self.shoot.n_cases, self.shoot.picked, order="F")
+        later = [self.task.rule.energy_ratio(c, E) for c, E in zip(self.task.cases,
+                                                                     self.energies(x))]
+        return np.maximum(rows.max(axis=(0, 2)), later)
 
     @staticmethod
     def _within(x: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> bool:

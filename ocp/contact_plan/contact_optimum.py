@@ -187,9 +187,48 @@ def _last_stages(coarse: Coarse) -> tuple[OCPSolution | None, Strategy, Verdict]
     task.workers = _WORKER.get("inner_workers", task.workers)
     try:
         solution, s = last_stages(ocps, coarse)
-        return solution, s, task.verdict(s.t, s.z)
+        return verified(ocps[-1], solution, s, coarse)
     except START_FAILURES as exc:
         return failure_reason(exc)
+
+
+GAP_RETRIES = 2       # solves again within a margin widened by the gap measured on its answer
+GAP_PAD = 2e-3        # of the allowable, beyond the gap measured
+
+
+def verified(ocp: ContactOCP, solution: OCPSolution | None, s: Strategy, coarse: Coarse
+             ) -> tuple[OCPSolution | None, Strategy, Verdict]:
+    """The rule's verdict on the later stages' answer (`solution`, None if the first stage
+    was the last: `coarse`'s); where it is not safe and the exact simulation finds a case
+    higher than the optimiser's own simulation did (`ContactOCP.case_ratios`), the last
+    stage solved again from it within a margin widened to that gap, at most
+    GAP_RETRIES times: the margin becomes the largest gap measured on the answer (and
+    GAP_PAD), not an assumed one; the solution reports the margin it ended with and each
+    case's gap."""
+    task = ocp.task
+    x = (solution or coarse.solution).x
+    verdict = task.verdict(s.t, s.z)
+    gap = verdict.peaks - ocp.case_ratios(x)
+    for _ in range(GAP_RETRIES):
+        # a case planned to 1 − margin lands at 1 − margin + its gap: the margin must cover
+        # the largest gap; one already wider than that leaves nothing a margin mends
+        need = float(gap.max()) + GAP_PAD
+        if verdict.safe or need <= ocp.margin or need >= 0.5:
+            break
+        ocp = replace(ocp, margin=need)
+        again = ocp.solve(x, coarse.start)
+        if solution is not None:
+            again.iterations += solution.iterations
+            again.solve_s += solution.solve_s
+            again.rounds += solution.rounds
+        solution, x = again, again.x
+        s = ocp.strategy(x, "contact optimum")
+        verdict = task.verdict(s.t, s.z)
+        gap = verdict.peaks - ocp.case_ratios(x)
+    kept = solution or coarse.solution
+    kept.margin = ocp.margin
+    kept.gap = {c.name: float(g) for c, g in zip(task.cases, gap)}
+    return solution, s, verdict
 
 
 def failure_reason(exc: BaseException) -> str:
@@ -331,6 +370,7 @@ def case_references(task: InsertionTask, ocp: ContactOCP, s: Strategy, workers: 
     # the answer is feasible for each case alone: a case-alone solve that ends slower found
     # a worse local optimum, and the answer bounds that case's optimum instead
     for r in alone:
+        r["own_cycle_s"] = float(r["cycle_s"])      # the case-alone solve's own answer
         r["bounded_by_the_answer"] = not r["cycle_s"] <= s.cycle_s
         r["cycle_s"] = float(min(r["cycle_s"], s.cycle_s))
     slowest = max(alone, key=lambda r: r["cycle_s"])

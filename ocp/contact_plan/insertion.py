@@ -13,7 +13,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from models.contact import ContactLaw, ContactResponse, LoadLimits, simulate_contacts
+from models.contact import (
+    CONTACT_METHOD,
+    CONTACT_RELTOL,
+    ContactLaw,
+    ContactResponse,
+    LoadLimits,
+    simulate_contacts,
+)
 from models.errors import SimulationError
 from models.processes import process_count
 from models.scara import ScaraModel
@@ -38,6 +45,8 @@ class InsertionTask:
     v_max: float           # the z axis's limits
     a_max: float
     workers: int = 1       # processes the exact simulation's cases share
+    reltol: float = CONTACT_RELTOL    # the exact simulation's tolerance and method: another
+    method: str = CONTACT_METHOD      # pair judges a plan a second time
     rule: SafetyRule = field(init=False)
     _simulated: dict = field(init=False, default_factory=dict, repr=False)
 
@@ -85,9 +94,13 @@ class InsertionTask:
         return np.r_[t, t[-1] + tm[1:]], np.r_[z, z[-1] + zm[1:]]
 
     def crossing_time(self, t: np.ndarray, z: np.ndarray, depth: float | None = None) -> float:
-        """The first time z reaches the chamfer's end, or `depth` (linear between samples)."""
+        """The first time z reaches the chamfer's end, or `depth` (linear between samples);
+        inf if it never does."""
         depth = self.chamfer_end if depth is None else depth
-        k = int(np.flatnonzero(z >= depth)[0])
+        reached = np.flatnonzero(z >= depth)
+        if not reached.size:
+            return np.inf
+        k = int(reached[0])
         if k == 0:
             return float(t[0])
         f = (depth - z[k - 1]) / (z[k] - z[k - 1])
@@ -138,13 +151,16 @@ class InsertionTask:
         if not profiles:
             return
         in_hole = [self.crossing_time(t, z) for t, z in profiles]
-        runs = [(t, z, None if horizon else T + 10 * REPORT_DT)
+        # a profile that never gets below the chamfer is simulated over its own length and
+        # the settle horizon: the rule then finds it never in the hole
+        runs = [(t, z, None if horizon or not np.isfinite(T) else T + 10 * REPORT_DT)
                 for (t, z), T in zip(profiles, in_hole)]
         simulated = simulate_contacts(self.model, self.cases, self.law, self.limits, runs,
                                       settle=self.rule.horizon, report_dt=REPORT_DT,
                                       workers=self.workers,
                                       read_until=[T + 10 * REPORT_DT for T in in_hole],
-                                      later_dt=LATER_REPORT_DT, lean=not horizon)
+                                      later_dt=LATER_REPORT_DT, lean=not horizon,
+                                      reltol=self.reltol, method=self.method)
         for (t, z), T, responses in zip(profiles, in_hole, simulated):
             # a verdict alone keeps no responses: a slow profile's are gigabytes
             self._simulated[(t.tobytes() + z.tobytes(), horizon)] = (
