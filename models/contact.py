@@ -50,7 +50,7 @@ from models.errors import InputError, SimulationError
 from models.lagrangian import SYMBOLIC
 from models.peg_hole import MisalignedPeg, corner_excursion
 from models.processes import forked_map
-from models.scara import N_NUMBERS, ScaraModel, robot_numbers, unpack_numbers
+from models.scara import N_NUMBERS, ScaraModel, arm_of, robot_numbers, unpack_numbers
 from models.simulation import state_scale
 
 V_SLIP = 1e-4          # m/s: the sliding speed over which the friction force changes sign in
@@ -134,9 +134,13 @@ EXACT = 1e-30   # m: the smoothing width of the exact law (finite, so that deriv
 
 def law_parameters(peg: MisalignedPeg, law: ContactLaw, gripper: float = 0.0,
                    smooth: float | None = None, slip: float = V_SLIP) -> np.ndarray:
-    """The parameter vector (PARAMETERS) of a case under a contact law; `smooth` = ε (m)
-    for an optimiser, None for the exact kinks; `slip`, the sliding speed over which the
-    friction changes sign (EXACT_SLIP for the law the safety rule judges), m/s."""
+    """The parameter vector (PARAMETERS) of a case under a contact law (the case's own, and
+    its arm's gripper, where it comes with them); `smooth` = ε (m) for an optimiser, None
+    for the exact kinks; `slip`, the sliding speed over which the friction changes sign
+    (EXACT_SLIP for the law the safety rule judges), m/s."""
+    law = peg.contact or law           # the part's own, where it comes with one
+    if peg.robot is not None:
+        gripper = peg.robot.gripper_compliance
     tan_a = peg.tan_alpha
     corner = law.stiffness / (1.0 + law.stiffness * gripper * tan_a**2) / 2.0
     return np.r_[peg.misalignment, peg.signs, tan_a, peg.peg_width, peg.clearance,
@@ -437,21 +441,21 @@ class _ProfileRun:
                                     np.arange(fine, end, later_dt or dt),
                                     t[(t > t[0]) & (t < end)], end])
         self.knots, self.values = np.r_[t, max(end, t[-1]) + 1.0], np.r_[z, z[-1]]
-        self.f, self.r = exact_functions(linear), robot_numbers(model)
+        self.f = exact_functions(linear)
         self.zs = np.interp(self.grid, self.knots, self.values)
         self.zdots = _slopes(self.knots, self.values, self.grid)
         profile = ca.interpolant("z", "linear", [self.knots], self.values)
         self.tau, self.X = ca.MX.sym("t"), ca.MX.sym("x", 6)
         zt = profile(self.tau)
         self.u = ca.vertcat(zt, ca.jacobian(zt, self.tau))
-        self.S = ca.DM(state_scale(model))
 
     def states(self, c: MisalignedPeg) -> np.ndarray:
-        """The case's robot states on the grid, by CVODES."""
-        grid, S = self.grid, self.S
+        """The case's robot states on the grid, by CVODES (its own arm, `arm_of`)."""
+        arm = arm_of(c, self.model)
+        grid, S = self.grid, ca.DM(state_scale(arm))
         p = law_parameters(c, self.law, self.model.robot.gripper_compliance, slip=EXACT_SLIP)
         dae = {"t": self.tau, "x": self.X,
-               "ode": self.f.ode(S * self.X, self.u, ca.DM(p), ca.DM(self.r)) / S}
+               "ode": self.f.ode(S * self.X, self.u, ca.DM(p), ca.DM(robot_numbers(arm))) / S}
         options = {"reltol": self.reltol, "abstol": 1e-13 * self.reltol / 1e-11,
                    "max_num_steps": 10**7, "linear_multistep_method": self.method}
         sim = ca.integrator(f"contact_{c.name}", "cvodes", dae, grid[0], list(grid[1:]), options)
@@ -473,21 +477,23 @@ class _ProfileRun:
         """The case's loads and energy from its states; `lean`: only what a verdict reads
         (the loads on the hand, the normal forces, the energy), a third of the memory of a
         slow profile's seconds of samples."""
+        arm = arm_of(c, self.model)
+        r = robot_numbers(arm)
         p = law_parameters(c, self.law, self.model.robot.gripper_compliance, slip=EXACT_SLIP)
-        F = self.f.forces_at(x, np.column_stack([self.zs, self.zdots]), p, self.r)[0]
-        E = self.f.energy_at(x, p, self.r)[0].ravel()
+        F = self.f.forces_at(x, np.column_stack([self.zs, self.zdots]), p, r)[0]
+        E = self.f.energy_at(x, p, r)[0].ravel()
         if lean:
             return ContactResponse(
                 case=c, t=self.grid, z=self.zs, x=None, w=F[:, Outputs.w].copy(),
                 reaction=None, normal=F[:, Outputs.normal].copy(), lateral=None,
                 vertical=None, overhang=None, penetration=None, energy=E, limits=self.limits,
-                hand_jacobian=np.asarray(self.model.J0))
+                hand_jacobian=np.asarray(arm.J0))
         return ContactResponse(
             case=c, t=self.grid, z=self.zs, x=x, w=F[:, Outputs.w],
             reaction=F[:, Outputs.reaction], normal=F[:, Outputs.normal],
             lateral=F[:, Outputs.lateral], vertical=F[:, Outputs.vertical],
             overhang=F[:, Outputs.overhang], penetration=F[:, Outputs.penetration], energy=E,
-            limits=self.limits, hand_jacobian=np.asarray(self.model.J0))
+            limits=self.limits, hand_jacobian=np.asarray(arm.J0))
 
 
 _FORKED: dict = {}

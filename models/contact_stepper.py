@@ -29,7 +29,7 @@ import numpy as np
 from models.compiled import Direct, compiled_as
 from models.contact import LAW, PARAMETERS, SIDES, ContactLaw, LoadLimits, Outputs, law_parameters
 from models.peg_hole import MisalignedPeg
-from models.scara import ScaraModel
+from models.scara import ScaraModel, arm_of
 from models.simulation import state_scale
 
 STEPS = 3000     # per run of the compiled loop (longer runs take CasADi long to build)
@@ -53,6 +53,11 @@ def robot_parameters(model: ScaraModel) -> np.ndarray:
     Minv = np.linalg.inv(model.M0)
     return np.r_[(Minv @ model.K).ravel(), (Minv @ model.C).ravel(), (Minv @ model.J0.T).ravel(),
                  model.J0.ravel(), model.M0.ravel(), np.diag(model.K), state_scale(model)]
+
+
+def arm_parameters(model: ScaraModel, cases: list[MisalignedPeg]) -> np.ndarray:
+    """`robot_parameters` of each case's arm (`models.scara.arm_of`), a column each."""
+    return np.column_stack([robot_parameters(arm_of(c, model)) for c in cases])
 
 
 def limit_parameters(limits: LoadLimits) -> np.ndarray:
@@ -107,28 +112,30 @@ def case_step() -> ca.Function:
 
 def carried_step(cases: int) -> tuple[ca.Function, int]:
     """The step of every case as one Function of a carried vector [X (6 cases), dt, P
-    (N_LAW × cases), r, lim] and the step's [z0, z1]: what does not change from step to step
-    rides along in the carry, so that accumulating over the steps copies it instead of
-    repeating it for every step. Returns it and the carry's length."""
+    (N_LAW × cases), R (N_ROBOT × cases: each case's arm), lim] and the step's [z0, z1]: what
+    does not change from step to step rides along in the carry, so that accumulating over the
+    steps copies it instead of repeating it for every step. Returns it and the carry's
+    length."""
     step = case_step()
-    nX, nP = 6 * cases, N_LAW * cases
-    size = nX + 1 + nP + N_ROBOT + N_LIMITS
+    nX, nP, nR = 6 * cases, N_LAW * cases, N_ROBOT * cases
+    size = nX + 1 + nP + nR + N_LIMITS
     # MX, so that the cases are a loop over one compiled case step (code of one case's size)
     carry, Z = ca.MX.sym("carry", size), ca.MX.sym("Z", 2)
     X = ca.reshape(carry[:nX], 6, cases)
     dt = carry[nX]
     P = ca.reshape(carry[nX + 1:nX + 1 + nP], N_LAW, cases)
-    r = carry[nX + 1 + nP:nX + 1 + nP + N_ROBOT]
+    R = ca.reshape(carry[nX + 1 + nP:nX + 1 + nP + nR], N_ROBOT, cases)
     lim = carry[size - N_LIMITS:]
-    X_next, rows, energy = step.map(cases)(X, Z, dt, P, r, lim)
+    X_next, rows, energy = step.map(cases)(X, Z, dt, P, R, lim)
     f = ca.Function("carried_step", [carry, Z],
                     [ca.vertcat(ca.vec(X_next), carry[nX:]), ca.vec(rows), energy.T])
     return f, size
 
 
-def pack(X: np.ndarray, dt: float, P: np.ndarray, r: np.ndarray, lim: np.ndarray
+def pack(X: np.ndarray, dt: float, P: np.ndarray, R: np.ndarray, lim: np.ndarray
          ) -> np.ndarray:
-    return np.r_[np.ravel(X, order="F"), dt, np.ravel(P, order="F"), r, lim]
+    return np.r_[np.ravel(X, order="F"), dt, np.ravel(P, order="F"), np.ravel(R, order="F"),
+                 lim]
 
 
 @cache
@@ -159,7 +166,8 @@ class ContactStepper:
         self.cases, self.steps = cases, steps
         gripper = model.robot.gripper_compliance
         self.P = np.column_stack([law_parameters(c, law, gripper) for c in cases])
-        self.r, self.lim = robot_parameters(model), limit_parameters(limits)
+        self.R = arm_parameters(model, cases)
+        self.lim = limit_parameters(limits)
         self._run = direct_run(len(cases), steps)
 
     def peaks(self, z: Callable[[np.ndarray], np.ndarray], end: float, remember: bool = False
@@ -184,29 +192,29 @@ class ContactStepper:
         dt = end / total
         zs = np.asarray(z(np.arange(total + 1) * dt), float)
         if not remember:
-            return self._simulate(self._run, self.P, zs, dt, runs)
+            return self._simulate(self._run, self.P, self.R, zs, dt, runs)
         common = hashlib.blake2b(b"".join([zs.tobytes(), np.float64(dt).tobytes(),
-                                           self.r.tobytes(), self.lim.tobytes(),
-                                           np.int64(self.steps).tobytes()]),
+                                           self.lim.tobytes(), np.int64(self.steps).tobytes()]),
                                  digest_size=16).digest()
-        keys = [common + self.P[:, j].tobytes() for j in range(n)]
+        keys = [common + self.P[:, j].tobytes() + self.R[:, j].tobytes() for j in range(n)]
         found = CASE_MEMO.get(keys)
         missing = [j for j in range(n) if found[j] is None]
         if missing:
             columns = missing if len(missing) <= PARTIAL_MOST else list(range(n))
             run = self._run if len(columns) == n else direct_run(len(columns), self.steps)
-            peak, energy = self._simulate(run, self.P[:, columns], zs, dt, runs)
+            peak, energy = self._simulate(run, self.P[:, columns], self.R[:, columns], zs, dt,
+                                          runs)
             for i, j in enumerate(columns):
                 found[j] = (peak[i].copy(), float(energy[i]))
             CASE_MEMO.put([keys[j] for j in columns], [found[j] for j in columns])
         return (np.array([f[0] for f in found]).reshape(n, ROWS),
                 np.array([f[1] for f in found], float))
 
-    def _simulate(self, run: Direct, P: np.ndarray, zs: np.ndarray, dt: float, runs: int
-                  ) -> tuple[np.ndarray, np.ndarray]:
+    def _simulate(self, run: Direct, P: np.ndarray, R: np.ndarray, zs: np.ndarray, dt: float,
+                  runs: int) -> tuple[np.ndarray, np.ndarray]:
         n = P.shape[1]
         Z = np.vstack([zs[:-1], zs[1:]])
-        carry, peak, energy = pack(np.zeros((6, n)), dt, P, self.r, self.lim), None, None
+        carry, peak, energy = pack(np.zeros((6, n)), dt, P, R, self.lim), None, None
         for k in range(runs):
             carry, rows, energy = run(carry, Z[:, k * self.steps:(k + 1) * self.steps])
             run_peak = rows.reshape(ROWS, n, -1, order="F").max(axis=2)
@@ -327,28 +335,29 @@ def _shooting_values(cases: int, steps: int, coefficients: int, every: int, name
     run = step.mapaccum("accumulated", steps, [0], [0])
     B = clamped_basis(coefficients, np.linspace(0.0, 1.0, steps + 1))
     c, T, h = ca.MX.sym("c", coefficients), ca.MX.sym("T"), ca.MX.sym("h")
-    Pm, rm, lm = ca.MX.sym("P", N_LAW, cases), ca.MX.sym("r", N_ROBOT), ca.MX.sym("lim", N_LIMITS)
+    Pm, rm, lm = (ca.MX.sym("P", N_LAW, cases), ca.MX.sym("R", N_ROBOT, cases),
+                  ca.MX.sym("lim", N_LIMITS))
     z = h * (ca.DM(B) @ c)       # as in `_shooting`: the same samples to the bit
-    carry0 = ca.vertcat(ca.MX.zeros(6 * cases), T / steps, ca.vec(Pm), rm, lm)
+    carry0 = ca.vertcat(ca.MX.zeros(6 * cases), T / steps, ca.vec(Pm), ca.vec(rm), lm)
     ends, rows, _ = run(carry0, ca.vertcat(z[:-1].T, z[1:].T))
     _, _, energy = step(ends[:, -1], ca.DM.zeros(2))
     pick = list(range(0, steps, every))
     return ca.Function(name, [c, T, h, Pm, rm, lm], [rows[:, pick], energy.T],
-                       ["c", "T", "h", "P", "r", "lim"], ["rows", "energy"])
+                       ["c", "T", "h", "P", "R", "lim"], ["rows", "energy"])
 
 
 def _shooting(cases: int, steps: int, coefficients: int, every: int, name: str) -> ca.Function:
     n = coefficients + 1
     step = sensitivity_step(n)
-    nX, nS, nP = 6 * cases, 6 * cases * n, N_LAW * cases
-    size = nX + nS + 1 + n + nP + N_ROBOT + N_LIMITS
+    nX, nS, nP, nR = 6 * cases, 6 * cases * n, N_LAW * cases, N_ROBOT * cases
+    size = nX + nS + 1 + n + nP + nR + N_LIMITS
     carry, Zs = ca.MX.sym("carry", size), ca.MX.sym("Z", 2 + 2 * n)
-    at = np.cumsum([0, nX, nS, 1, n, nP, N_ROBOT, N_LIMITS])
+    at = np.cumsum([0, nX, nS, 1, n, nP, nR, N_LIMITS])
     X = ca.reshape(carry[at[0]:at[1]], 6, cases)
     S = ca.reshape(carry[at[1]:at[2]], 6, cases * n)
     dt, ddt = carry[at[2]], ca.reshape(carry[at[3]:at[4]], 1, n)
     P = ca.reshape(carry[at[4]:at[5]], N_LAW, cases)
-    r, lim = carry[at[5]:at[6]], carry[at[6]:at[7]]
+    r, lim = ca.reshape(carry[at[5]:at[6]], N_ROBOT, cases), carry[at[6]:at[7]]
     Z, dZ = Zs[:2], ca.reshape(Zs[2:], 2, n)
     X1, S1, rows, drows, energy, denergy = step.map(cases)(X, S, Z, dZ, dt, ddt, P, r, lim)
     carried = ca.Function("carried_sensitivity_step", [carry, Zs],
@@ -357,7 +366,8 @@ def _shooting(cases: int, steps: int, coefficients: int, every: int, name: str) 
     run = carried.mapaccum("accumulated", steps, [0], [0])
     B = clamped_basis(coefficients, np.linspace(0.0, 1.0, steps + 1))
     c, T, h = ca.MX.sym("c", coefficients), ca.MX.sym("T"), ca.MX.sym("h")
-    Pm, rm, lm = ca.MX.sym("P", N_LAW, cases), ca.MX.sym("r", N_ROBOT), ca.MX.sym("lim", N_LIMITS)
+    Pm, rm, lm = (ca.MX.sym("P", N_LAW, cases), ca.MX.sym("R", N_ROBOT, cases),
+                  ca.MX.sym("lim", N_LIMITS))
     z = h * (ca.DM(B) @ c)
     # per step, d[z0, z1]/d[c; T] column-major (2, n): z does not depend on T (its samples sit
     # at fixed fractions of T), dt = T / steps does
@@ -365,12 +375,13 @@ def _shooting(cases: int, steps: int, coefficients: int, every: int, name: str) 
     seeds[0:2 * coefficients:2] = B[:-1].T
     seeds[1:2 * coefficients:2] = B[1:].T
     ddt0 = np.r_[np.zeros(coefficients), 1.0 / steps]
-    carry0 = ca.vertcat(ca.MX.zeros(nX + nS), T / steps, ca.DM(ddt0), ca.vec(Pm), rm, lm)
+    carry0 = ca.vertcat(ca.MX.zeros(nX + nS), T / steps, ca.DM(ddt0), ca.vec(Pm), ca.vec(rm),
+                        lm)
     ends, rows, drows, _, _ = run(carry0, ca.vertcat(z[:-1].T, z[1:].T, h * ca.DM(seeds)))
     pick = list(range(0, steps, every))
     _, _, _, energy, denergy = carried(ends[:, -1], ca.DM.zeros(2 + 2 * n))
     # rows_x: per picked step a column ordered (row, direction, case); energy_x: (n, cases)
     f = ca.Function(name, [c, T, h, Pm, rm, lm],
                     [rows[:, pick], drows[:, pick], energy, ca.reshape(denergy, n, cases)],
-                    ["c", "T", "h", "P", "r", "lim"], ["rows", "rows_x", "energy", "energy_x"])
+                    ["c", "T", "h", "P", "R", "lim"], ["rows", "rows_x", "energy", "energy_x"])
     return f

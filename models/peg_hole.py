@@ -10,9 +10,14 @@ needs (Eq. 4); the contact law (`models.contact`) needs only this.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
+
+if TYPE_CHECKING:
+    from models.contact import ContactLaw
+    from models.robot import RobotParameters
 
 
 def lift_up(theta, b, tan_alpha):
@@ -49,7 +54,10 @@ class MisalignedPeg:
 
     z is measured from the first contact at zero clearance (the paper's convention, so every
     case shares one insertion profile); the hole has a per-side radial clearance c, so the
-    chamfer's lower edge lies at h_c = h − c tan α and below it the hole's straight walls."""
+    chamfer's lower edge lies at h_c = h − c tan α and below it the hole's straight walls.
+
+    A part may come with its own contact law and arm (`contact`, `robot`: the values an
+    uncertain stiffness, damping or joint takes for it); None is the task's."""
 
     name: str
     misalignment: np.ndarray   # (dx, dy, dθ): m, m, rad
@@ -58,6 +66,8 @@ class MisalignedPeg:
     tan_alpha: float
     peg_width: float
     clearance: float = 0.0     # c: per-side radial clearance of the hole, m
+    contact: ContactLaw | None = None       # the contact law it meets, if not the task's
+    robot: RobotParameters | None = None    # the arm that inserts it, if not the task's
 
     @property
     def acting(self) -> np.ndarray:

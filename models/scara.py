@@ -102,6 +102,10 @@ def damping_matrix(robot: RobotParameters, M0: np.ndarray) -> np.ndarray:
     return C
 
 
+FUNCTIONS = ("ode", "ode_contact", "ode_linear", "implicit", "implicit_linear", "joint_torque",
+             "deflection", "deflection_exact", "hand_jacobian", "energy", "energy_linear")
+
+
 class ScaraModel:
     """The equations of motion of one robot about its set-point θ0, as CasADi Functions.
 
@@ -124,6 +128,11 @@ class ScaraModel:
         self.C = damping_matrix(robot, self.M0)
         self.J0 = np.array(SYMBOLIC["hand_jacobian"](self.theta0, self.P))
 
+    @functools.cached_property
+    def _functions(self) -> dict[str, ca.Function]:
+        """The CasADi Functions of the class docstring, built on first use: a model made for
+        its numbers alone (one per sample of an uncertain robot) never builds them."""
+        out: dict[str, ca.Function] = {}
         x = ca.SX.sym("x", 6)
         w = ca.SX.sym("w", 3)
         q, dq = x[:3], x[3:]
@@ -133,40 +142,49 @@ class ScaraModel:
         J = SYMBOLIC["hand_jacobian"](theta, self.P)
         tau = J.T @ w
         ddq = ca.solve(M, tau - V - self.K @ q - self.C @ dq)
-        self.ode = ca.Function("ode", [x, w], [ca.vertcat(dq, ddq)], ["x", "w"], ["xdot"])
+        out["ode"] = ca.Function("ode", [x, w], [ca.vertcat(dq, ddq)], ["x", "w"], ["xdot"])
         # A load that is the gradient of a potential in the output Δ = J0 q (the compliant
         # contact) does its virtual work through J0ᵀ: the arm's energy balance is then exact.
         ddq_contact = ca.solve(M, self.J0.T @ w - V - self.K @ q - self.C @ dq)
-        self.ode_contact = ca.Function("ode_contact", [x, w], [ca.vertcat(dq, ddq_contact)],
-                                       ["x", "w"], ["xdot"])
+        out["ode_contact"] = ca.Function("ode_contact", [x, w],
+                                         [ca.vertcat(dq, ddq_contact)], ["x", "w"], ["xdot"])
         rhs_lin = self.J0.T @ w - self.K @ q - self.C @ dq
         ddq_lin = ca.solve(ca.DM(self.M0), rhs_lin)
-        self.ode_linear = ca.Function("ode_linear", [x, w], [ca.vertcat(dq, ddq_lin)],
-                                      ["x", "w"], ["xdot"])
+        out["ode_linear"] = ca.Function("ode_linear", [x, w], [ca.vertcat(dq, ddq_lin)],
+                                        ["x", "w"], ["xdot"])
         # The same equations in implicit form F(x, ẋ, w) = 0, without M⁻¹: what collocation
         # needs, and far cheaper to differentiate twice than the explicit ẋ.
         xdot = ca.SX.sym("xdot", 6)
-        self.implicit = ca.Function(
+        out["implicit"] = ca.Function(
             "implicit", [x, xdot, w],
             [ca.vertcat(xdot[:3] - dq, M @ xdot[3:] - (tau - V - self.K @ q - self.C @ dq))],
             ["x", "xdot", "w"], ["residual"])
-        self.implicit_linear = ca.Function(
+        out["implicit_linear"] = ca.Function(
             "implicit_linear", [x, xdot, w],
             [ca.vertcat(xdot[:3] - dq, self.M0 @ xdot[3:] - rhs_lin)],
             ["x", "xdot", "w"], ["residual"])
-        self.joint_torque = ca.Function("joint_torque", [x, w], [tau], ["x", "w"], ["tau"])
-        self.deflection = ca.Function("deflection", [x], [ca.vertcat(self.J0 @ q, self.J0 @ dq)],
-                                      ["x"], ["delta"])
+        out["joint_torque"] = ca.Function("joint_torque", [x, w], [tau], ["x", "w"], ["tau"])
+        out["deflection"] = ca.Function("deflection", [x],
+                                        [ca.vertcat(self.J0 @ q, self.J0 @ dq)], ["x"],
+                                        ["delta"])
         pose = SYMBOLIC["hand_pose"](theta, self.P)
         pose0 = np.array(SYMBOLIC["hand_pose"](self.theta0, self.P)).ravel()
         axes0 = np.array(SYMBOLIC["hand_axes"](self.theta0))
         exact = ca.vertcat(axes0 @ (pose[:2] - pose0[:2]), -(pose[2] - pose0[2]))
-        self.deflection_exact = ca.Function("deflection_exact", [x], [exact], ["x"], ["delta"])
-        self.hand_jacobian = ca.Function("J_H", [x], [J], ["x"], ["J_H"])
+        out["deflection_exact"] = ca.Function("deflection_exact", [x], [exact], ["x"],
+                                              ["delta"])
+        out["hand_jacobian"] = ca.Function("J_H", [x], [J], ["x"], ["J_H"])
         energy = SYMBOLIC["kinetic_energy"](theta, dq, self.P) + 0.5 * ca.dot(q, self.K @ q)
-        self.energy = ca.Function("energy", [x], [energy], ["x"], ["E"])
+        out["energy"] = ca.Function("energy", [x], [energy], ["x"], ["E"])
         energy_linear = 0.5 * ca.dot(dq, self.M0 @ dq) + 0.5 * ca.dot(q, self.K @ q)
-        self.energy_linear = ca.Function("energy_linear", [x], [energy_linear], ["x"], ["E"])
+        out["energy_linear"] = ca.Function("energy_linear", [x], [energy_linear], ["x"],
+                                           ["E"])
+        return out
+
+    def __getattr__(self, name: str) -> ca.Function:
+        if name in FUNCTIONS:
+            return self._functions[name]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def peg_deflection(self, delta: np.ndarray, w: np.ndarray) -> np.ndarray:
         """The peg's deflection: the hand's Δ (…, 3) plus the gripper's lateral give under
@@ -186,6 +204,20 @@ class ScaraModel:
         from scipy.linalg import eigh
 
         return np.sqrt(eigh(self.K, self.M0, eigvals_only=True))
+
+
+@functools.lru_cache(maxsize=4096)
+def model_for(robot: RobotParameters) -> ScaraModel:
+    """A robot's model, built once per process while it recurs (cheap: its numbers; the
+    Functions are built on first use)."""
+    return ScaraModel(robot)
+
+
+def arm_of(part, model: ScaraModel) -> ScaraModel:
+    """The model of the arm that inserts `part` (a `models.peg_hole.MisalignedPeg`): its own
+    robot's where it comes with one (an uncertain robot's values), else `model`."""
+    robot = getattr(part, "robot", None)
+    return model if robot is None or robot == model.robot else model_for(robot)
 
 
 N_NUMBERS = 3 + len(INERTIAL) + 36   # θ0, P, then K, C, J_H(θ0), M(θ0)

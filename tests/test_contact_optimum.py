@@ -13,8 +13,8 @@ import pytest
 
 from models.contact_stepper import (
     ContactStepper,
+    arm_parameters,
     limit_parameters,
-    robot_parameters,
     shooting,
     shooting_values,
 )
@@ -73,7 +73,8 @@ def test_shooting_derivatives_match_finite_differences(model, task):
     K, steps, every = 6, 400, 2
     f = shooting(len(cases), steps, K, every)
     P = np.column_stack([law_parameters(c, insertion.law, 0.0, 2e-8) for c in cases])
-    args = [insertion.chamfer_end, P, robot_parameters(model), limit_parameters(insertion.limits)]
+    args = [insertion.chamfer_end, P, arm_parameters(model, cases),
+            limit_parameters(insertion.limits)]
     c, T = np.linspace(0.0, 1.0, K) ** 1.3, 0.02
     rows, rows_x, energy, energy_x = (a.full() for a in f(c, T, *args))
     J = rows_x.reshape(6, K + 1, len(cases), -1, order="F")
@@ -99,7 +100,8 @@ def test_trial_points_values_are_the_shooting_functions_bits(model, task):
     insertion = InsertionTask.of(model, task, cases)
     K, steps, every = 4, 300, 1
     P = np.column_stack([law_parameters(c, insertion.law, 0.0, 2e-8) for c in cases])
-    args = [insertion.chamfer_end, P, robot_parameters(model), limit_parameters(insertion.limits)]
+    args = [insertion.chamfer_end, P, arm_parameters(model, cases),
+            limit_parameters(insertion.limits)]
     full, values = shooting(len(cases), steps, K, every), shooting_values(len(cases), steps, K,
                                                                           every)
     for c, T in ((np.array([0.0, 0.3, 0.7, 1.0]), 0.02), (np.array([0.0, 0.05, 0.9, 1.0]), 0.011)):

@@ -43,9 +43,9 @@ from models.compiled import Direct
 from models.contact import law_parameters
 from models.contact_stepper import (
     ROWS,
+    arm_parameters,
     clamped_basis,
     limit_parameters,
-    robot_parameters,
     shooting,
     shooting_values,
 )
@@ -121,13 +121,14 @@ class Shooting(ca.Callback):
         n = len(task.cases)
         gripper = task.model.robot.gripper_compliance
         P = np.column_stack([law_parameters(c, task.law, gripper, smooth) for c in task.cases])
+        R = arm_parameters(task.model, task.cases)
         # each case's steps are its own: the cases in consecutive groups, each group one
         # compiled call, give the same bits as one call of them all
         groups = np.array_split(np.arange(n), max(1, min(threads, n)))
         self.parts = [(Direct(shooting(len(g), steps, coefficients, every)),
-                       Direct(shooting_values(len(g), steps, coefficients, every)), P[:, g])
-                      for g in groups]
-        self.args = [robot_parameters(task.model), limit_parameters(task.limits)]
+                       Direct(shooting_values(len(g), steps, coefficients, every)), P[:, g],
+                       R[:, g]) for g in groups]
+        self.lim = limit_parameters(task.limits)
         self.h = task.chamfer_end
         self.picked = len(range(0, steps, every))
         self.n_rows = ROWS * n * self.picked
@@ -140,7 +141,7 @@ class Shooting(ca.Callback):
         """The compiled function `which` (0: with the sensitivities, 1: values) of every group
         of cases, each in its own thread, their outputs joined case after case."""
         def run(part: tuple) -> list[np.ndarray]:
-            return part[which](c, T, self.h, part[2], *self.args)
+            return part[which](c, T, self.h, part[2], part[3], self.lim)
 
         if len(self.parts) == 1:
             out = [run(self.parts[0])]

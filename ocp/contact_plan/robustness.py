@@ -34,10 +34,11 @@ from scipy.optimize import minimize
 
 from models.contact_stepper import STEPS, ContactStepper, row_names, stepper_run
 from models.processes import forked_map, process_count
+from models.scara import arm_of
 from models.wall_bound import WallBoundProblem, bound_functions
 from models.wall_bound import bounds as wall_bounds
 from ocp.contact_plan.insertion import InsertionTask
-from ocp.contact_plan.safety import Verdict
+from ocp.contact_plan.safety import Verdict, hand_compliance
 from ocp.contact_plan.strategies import Strategy
 from ocp.problem.cases import Case, case_for
 from ocp.problem.misalignments import (
@@ -105,9 +106,9 @@ class ContactChecker:
                      warm: list[dict] | None = None) -> np.ndarray:
         """Each case's later bound / allowable at its energy in the hole (all in one batch;
         `warm`: each case's warm start from its climb's last point, see `climb`)."""
-        rule = self.task.rule
-        problems = [WallBoundProblem(c, rule.law, rule.compliance, rule.limits,
-                                     self.task.model.robot.gripper_compliance) for c in cases]
+        rule, model = self.task.rule, self.task.model
+        problems = [WallBoundProblem(c, rule.law, hand_compliance(arm_of(c, model)), rule.limits,
+                                     model.robot.gripper_compliance) for c in cases]
         if warm is None and len(cases) == 1 and self.warm is not None:
             warm = [self.warm]                       # a single climb's (`climb`)
         return np.array([b.ratio for b in wall_bounds(problems, energy, precision=BOUND_PRECISION,

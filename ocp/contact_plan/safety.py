@@ -30,11 +30,16 @@ import numpy as np
 
 from models.contact import SIDES, ContactLaw, ContactResponse, LoadLimits
 from models.peg_hole import MisalignedPeg
-from models.scara import ScaraModel
+from models.scara import ScaraModel, arm_of
 from models.wall_bound import WallBound, WallBoundProblem, bounds
 
 SETTLE_PERIODS = 2.0   # the horizon after the insertion ends, in periods of the slowest mode
 SAFE, UNSAFE, NOT_ASSESSED = "safe", "unsafe", "not assessed"
+
+
+def hand_compliance(model: ScaraModel) -> np.ndarray:
+    """C = J0 K⁻¹ J0ᵀ: the hand's static compliance at the set-point."""
+    return model.J0 @ np.linalg.solve(model.K, model.J0.T)
 
 
 def settle_horizon(model: ScaraModel) -> float:
@@ -108,14 +113,16 @@ class SafetyRule:
     def __init__(self, model: ScaraModel, cases: list[MisalignedPeg], law: ContactLaw,
                  limits: LoadLimits):
         self.model, self.cases, self.law, self.limits = model, cases, law, limits
-        self.horizon = settle_horizon(model)
-        self.compliance = model.J0 @ np.linalg.solve(model.K, model.J0.T)
+        # the slowest arm's: a case inserted by an arm of its own (an uncertain robot's)
+        self.horizon = max([settle_horizon(model), *(settle_horizon(arm_of(c, model))
+                                                     for c in cases)])
         self._bounds: dict[str, WallBoundProblem] = {}
 
     def bound_problem(self, case: MisalignedPeg) -> WallBoundProblem:
         if case.name not in self._bounds:
             self._bounds[case.name] = WallBoundProblem(
-                case, self.law, self.compliance, self.limits, self.model.robot.gripper_compliance)
+                case, self.law, hand_compliance(arm_of(case, self.model)), self.limits,
+                self.model.robot.gripper_compliance)
         return self._bounds[case.name]
 
     def allowed_energy(self, case: MisalignedPeg, ratio: float = 1.0) -> float:
