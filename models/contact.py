@@ -212,7 +212,7 @@ def contact_loads(peg: MisalignedPeg, law: ContactLaw, smooth: float | None = No
     deflection Δ (`LAW["loads"]` with the case's numbers)."""
     delta, delta_rate, u = ca.SX.sym("delta", 3), ca.SX.sym("delta_rate", 3), ca.SX.sym("u", 2)
     p = law_parameters(peg, law, gripper, smooth)
-    return ca.Function(f"contact_loads_{peg.name}", [delta, delta_rate, u],
+    return ca.Function(f"contact_loads_{function_name(peg.name)}", [delta, delta_rate, u],
                        [LAW["loads"](delta, delta_rate, u, p)], ["delta", "delta_rate", "u"],
                        ["loads"])
 
@@ -221,7 +221,7 @@ def wall_energy(peg: MisalignedPeg, law: ContactLaw, gripper: float = 0.0) -> ca
     """The walls' potential energy Σ ½ k (o₊ tan α)² over every corner at the hand's
     deflection Δ, J: what the contact stores once the peg is below the chamfer."""
     delta = ca.SX.sym("delta", 3)
-    return ca.Function(f"wall_energy_{peg.name}", [delta],
+    return ca.Function(f"wall_energy_{function_name(peg.name)}", [delta],
                        [LAW["wall_energy"](delta, law_parameters(peg, law, gripper))])
 
 
@@ -458,11 +458,13 @@ class _ProfileRun:
                "ode": self.f.ode(S * self.X, self.u, ca.DM(p), ca.DM(robot_numbers(arm))) / S}
         options = {"reltol": self.reltol, "abstol": 1e-13 * self.reltol / 1e-11,
                    "max_num_steps": 10**7, "linear_multistep_method": self.method}
-        sim = ca.integrator(f"contact_{c.name}", "cvodes", dae, grid[0], list(grid[1:]), options)
+        sim = ca.integrator(f"contact_{function_name(c.name)}", "cvodes", dae, grid[0],
+                            list(grid[1:]), options)
         x0 = ca.MX.sym("x0", 6)
         # called on numpy memory: the states of every report time (six per 2 µs) would
         # otherwise pass through a DM, a tenth of the case's simulation
-        run = Direct(ca.Function(f"contact_{c.name}_states", [x0], [sim(x0=x0)["xf"]]))
+        run = Direct(ca.Function(f"contact_{function_name(c.name)}_states", [x0],
+                                 [sim(x0=x0)["xf"]]))
         try:
             xf = run(np.zeros(6))[0]
         except RuntimeError as exc:
@@ -497,6 +499,13 @@ class _ProfileRun:
 
 
 _FORKED: dict = {}
+
+
+def function_name(name: str) -> str:
+    """A case's name as CasADi takes it in a Function's name (letters, digits and single
+    underscores): "f+-" -> "f_p_m", "a@corner" -> "a_corner"."""
+    text = name.replace("+", "_p_").replace("-", "_m_")
+    return "_".join(part for part in re.split(r"[^A-Za-z0-9]+", text) if part) or "case"
 
 
 def integrator_reason(exc: RuntimeError) -> str:

@@ -13,11 +13,16 @@ links:
   I1: {value: 0.454, unit: kg m^2, source: "Appendix A.2 (the copy's 'kg m' read as kg m^2, ERRATA 2)"}
   I2:
     value: 0.06
+    range: [0.02, 0.10]
     unit: kg m^2
-    source: "estimated (ERRATA 1): missing from the copy; I1 is 2.68 x a uniform rod's value, the same ratio for link 2 gives 0.061"
+    source: "estimated (ERRATA 1): missing from the copy; I1 is 2.68 x a uniform rod's value, the same ratio for link 2 gives 0.061; the range is ERRATA 1's sensitivity span"
   I3: {value: 2.27e-4, unit: kg m^2, source: "Appendix A.2"}
 joints:
-  k: {value: [36722.0, 8878.0, 4500.0], unit: N m/rad, source: "Appendix A.2"}
+  k:
+    value: [36722.0, 8878.0, 4500.0]
+    range: [[25705.4, 6214.6, 3150.0], [47738.6, 11541.4, 5850.0]]
+    unit: N m/rad
+    source: "Appendix A.2; the range assumed: a joint's stiffness is rarely known better than +-30 % (notebook 05)"
   c: {value: [0.0, 0.0, 0.0], unit: N m s/rad, source: "assumed: no joint damping, as in the paper"}
   # modal damping ratio per mode, slowest first (24, 36, 709 Hz at the set-point); C adds
   # M0 Φ diag(2 ζ ω) Φᵀ M0 to the joint dampers above
@@ -28,4 +33,8 @@ z_axis:
   v_max: {value: 0.5, unit: m/s, source: "assumed: the paper gives no z-axis full speed"}
   a_max: {value: 10.0, unit: m/s^2, source: "assumed: the paper gives no z-axis acceleration"}
 gripper:
-  lateral_compliance: {value: 0.0, unit: m/N, source: "assumed: a rigid gripper, as in the paper (the peg's lateral deflection is the hand's)"}
+  lateral_compliance:
+    value: 0.0
+    range: [0.0, 1.0e-7]
+    unit: m/N
+    source: "assumed: a rigid gripper, as in the paper (the peg's lateral deflection is the hand's); the range assumed: from rigid to a give of 0.1 um/N (fingers of 10 N/um)"

@@ -6,6 +6,7 @@ Every error is an `InputError` whose one-line message names the field and the va
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,18 @@ UNITS: dict[str, dict[str, float]] = {
     "compliance": {"m/N": 1.0, "mm/N": 1e-3, "um/N": 1e-6},
     "ratio": {"1": 1.0, "%": 1e-2},
 }
+
+
+@dataclass(frozen=True)
+class Uncertain:
+    """One uncertain number of a task or robot file: its nominal value and range in SI (as
+    the field holds it), and where the range comes from."""
+
+    field: str            # the dotted field: "hole.clearance_m", "robot.joints.k[0]"
+    nominal: float
+    lo: float
+    hi: float
+    source: str
 
 
 # libyaml's safe loader where PyYAML was built with it: the same documents, 5-10x faster to
@@ -79,10 +92,11 @@ def number(value: Any, field: str) -> float:
 
 
 def quantity(entry: Any, kind: str, field: str, size: int | None = None) -> float | np.ndarray:
-    """A `{value, unit, source}` entry converted to SI; `size` asks for a list of that length."""
+    """A `{value, unit, source}` entry converted to SI; `size` asks for a list of that length.
+    A `range: [lo, hi]` beside the value (in the same unit) is read by `quantity_range`."""
     if not isinstance(entry, Mapping):
         raise InputError(f"{field}: expected {{value, unit, source}}, got {entry!r}")
-    check_keys(entry, {"value", "unit", "source"}, {"note"}, field)
+    check_keys(entry, {"value", "unit", "source"}, {"note", "range"}, field)
     unit = entry["unit"]
     factors = UNITS[kind]
     if not isinstance(unit, str) or unit not in factors:
@@ -104,3 +118,35 @@ def positive(value: float, field: str, shown: float | None = None, unit: str = "
         raise InputError(f"{field}: must be positive, got {shown if shown is not None else value:g}"
                          f"{' ' + unit if unit else ''}")
     return value
+
+
+def quantity_range(entry: Mapping, kind: str, field: str, size: int | None = None
+                   ) -> list[Uncertain]:
+    """The uncertain numbers of a `{value, unit, source, range: [lo, hi]}` entry (lo and hi
+    numbers, or lists of `size` for a list value), in SI, each named `field` (or
+    `field[i]`), checked lo ≤ value ≤ hi; [] where there is no range or its ends coincide."""
+    if "range" not in entry:
+        return []
+    value = quantity(entry, kind, field, size)
+    span = entry["range"]
+    if not isinstance(span, list) or len(span) != 2:
+        raise InputError(f"{field}.range: expected [lo, hi], got {span!r}")
+    factor = UNITS[kind][entry["unit"]]
+    ends = []
+    for end in span:
+        if size is None:
+            ends.append(np.array([number(end, f"{field}.range")]) * factor)
+        elif not isinstance(end, list) or len(end) != size:
+            raise InputError(f"{field}.range: expected two lists of {size} numbers, got {span!r}")
+        else:
+            ends.append(np.array([number(v, f"{field}.range") for v in end]) * factor)
+    values = np.atleast_1d(value)
+    out = []
+    for i, (v, lo, hi) in enumerate(zip(values, *ends)):
+        name = field if size is None else f"{field}[{i}]"
+        if not lo <= v <= hi:
+            raise InputError(f"{name}.range: [{lo / factor:g}, {hi / factor:g}] must hold the "
+                             f"value {v / factor:g} (lo <= value <= hi)")
+        if hi > lo:
+            out.append(Uncertain(name, float(v), float(lo), float(hi), str(entry["source"])))
+    return out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -9,7 +10,14 @@ import numpy as np
 
 from models.errors import InputError
 from models.lagrangian import INERTIAL, SYMBOLIC
-from models.parameters import check_keys, positive, quantity, read_yaml
+from models.parameters import (
+    Uncertain,
+    check_keys,
+    positive,
+    quantity,
+    quantity_range,
+    read_yaml,
+)
 
 DEFAULT_ROBOT = Path(__file__).with_name("ibm7545.yaml")
 
@@ -45,6 +53,7 @@ class RobotParameters:
     gripper_compliance: float = 0.0   # m/N, lateral (x and y of {H}), massless, in series
     damping_ratio: tuple[float, float, float] = (0.0, 0.0, 0.0)   # modal ζ, slowest mode first
     sources: tuple[tuple[str, str], ...] = ()
+    ranges: tuple[Uncertain, ...] = ()    # the uncertain numbers (`robot_at`), SI
 
     def replace(self, **changes: float) -> RobotParameters:
         """A copy with some parameters changed, checked like a file would be."""
@@ -56,6 +65,7 @@ class RobotParameters:
     def as_dict(self) -> dict:
         d = asdict(self)
         d.pop("sources")
+        d.pop("ranges")
         return {key: (list(v) if isinstance(v, tuple) else v) for key, v in d.items()}
 
 
@@ -92,6 +102,19 @@ def load_robot(path: str | Path = DEFAULT_ROBOT) -> RobotParameters:
     compliance = (quantity(gripper["lateral_compliance"], "compliance",
                            "robot.gripper.lateral_compliance")
                   if "lateral_compliance" in gripper else 0.0)
+    for section in ("configuration", "z_axis"):
+        for name, entry in data[section].items():
+            if isinstance(entry, dict) and "range" in entry:
+                raise InputError(f"robot.{section}.{name}: may not carry a range (the cell's "
+                                 "layout and the axis's limits are known)")
+    ranges = [u for name, kind in _LINKS.items()
+              for u in quantity_range(data["links"][name], kind, f"robot.links.{name}")]
+    ranges += [u for name, kind in (("k", "stiffness"), ("c", "damping"),
+                                    ("damping_ratio", "ratio")) if name in joints
+               for u in quantity_range(joints[name], kind, f"robot.joints.{name}", 3)]
+    if "lateral_compliance" in gripper:
+        ranges += quantity_range(gripper["lateral_compliance"], "compliance",
+                                 "robot.gripper.lateral_compliance")
     sources = [(f"links.{n}", data["links"][n]["source"]) for n in _LINKS]
     sources += [("joints.k", joints["k"]["source"]),
                 ("configuration.theta0", data["configuration"]["theta0"]["source"]),
@@ -104,10 +127,33 @@ def load_robot(path: str | Path = DEFAULT_ROBOT) -> RobotParameters:
         theta0=tuple(float(v) for v in theta0),
         v_max=v_max, a_max=a_max,
         gripper_compliance=float(compliance),
-        sources=tuple(sources),
+        sources=tuple(sources), ranges=tuple(ranges),
     )
     check_robot(robot)
+    for u in ranges:      # each end as physical as the nominal robot
+        for end, v in (("low", u.lo), ("high", u.hi)):
+            try:
+                check_robot(robot_at(robot, {u.field: v}))
+            except InputError as exc:
+                raise InputError(f"{u.field}.range: at its {end} end {v:g}: {exc}") from None
     return robot
+
+
+def robot_at(robot: RobotParameters, values: dict[str, float]) -> RobotParameters:
+    """The robot with some uncertain numbers at other values (their fields as in `ranges`:
+    "robot.links.I2", "robot.joints.k[0]", "robot.gripper.lateral_compliance"), unchecked
+    (the ranges' ends were) and without ranges."""
+    changes: dict = {}
+    for field, value in values.items():
+        name = field.removeprefix("robot.").split(".", 1)[1]
+        if name.endswith("]"):
+            vector, index = name[:-1].split("[")
+            current = list(changes.get(vector, getattr(robot, vector)))
+            current[int(index)] = float(value)
+            changes[vector] = tuple(current)
+        else:
+            changes["gripper_compliance" if name == "lateral_compliance" else name] = float(value)
+    return dataclasses.replace(robot, **changes, ranges=())
 
 
 def check_robot(robot: RobotParameters) -> None:

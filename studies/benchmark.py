@@ -393,6 +393,7 @@ def robustness_benchmark(repeats: int, say: Progress, exchange: bool = True) -> 
     from ocp.contact_plan.robustness import ContactChecker, robust_strategy
     from ocp.contact_plan.strategies import capped_insertion, largest_safe_cap
     from ocp.problem.misalignments import MisalignmentBox, sobol_points
+    from ocp.problem.uncertainty import UncertaintySet
     from ocp.rigid_plan.robustness import rigid_claim
 
     task = load_task()
@@ -404,7 +405,7 @@ def robustness_benchmark(repeats: int, say: Progress, exchange: bool = True) -> 
     paper, _ = largest_safe_cap(insertion, b.min_curve, b.H,
                                 stepper=ContactStepper(model, cases, insertion.law,
                                                        insertion.limits))
-    box = MisalignmentBox.of(task)
+    box = UncertaintySet.nominal(task, model.robot)      # the misalignment box alone
     points = sobol_points(box, 256)
 
     def forget_compiled() -> None:
@@ -422,7 +423,7 @@ def robustness_benchmark(repeats: int, say: Progress, exchange: bool = True) -> 
         with tempfile.TemporaryDirectory() as folder:
             os.environ["SCARA_CACHE"] = folder
             forget_compiled()
-            checker = ContactChecker(insertion, task, paper)
+            checker = ContactChecker(insertion, box, paper)
             t0 = time.perf_counter()
             checker.peaks(points)
             rows.setdefault("256 points, stepper + bounds, with the compile s", []).append(

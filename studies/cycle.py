@@ -36,10 +36,10 @@ from models.robot import DEFAULT_ROBOT, load_robot
 from models.scara import ScaraModel
 from ocp.contact_plan.comparison import compare_strategies
 from ocp.contact_plan.insertion import InsertionTask
-from ocp.contact_plan.robustness import ContactChecker, search_contact
+from ocp.contact_plan.robustness import REFINE_EVALUATIONS, ContactChecker, search_contact
 from ocp.problem.cases import build_cases
-from ocp.problem.misalignments import MisalignmentBox
 from ocp.problem.task import load_task
+from ocp.problem.uncertainty import UncertaintySet
 from ocp.rigid_plan.baseline import plan_baseline
 from ocp.rigid_plan.min_time import rigid_optimum
 from studies._cli import (
@@ -91,10 +91,13 @@ def main(argv: list[str] | None = None) -> int:
         summary = {"H_m": float(b.H), "T_min_rigid_s": float(b.min_curve.crossing),
                    **comparison.summary, "task": task.raw, "robot": str(robot_path)}
         if args.robust:   # the constant speed, the paper's made safe, the contact optimum
-            say("the misalignment box: 256 Sobol points and climbs per safe strategy")
+            space = UncertaintySet(task, model.robot)
+            say(f"the uncertainty set ({space.describe()}): 256 Sobol points and climbs per "
+                "safe strategy")
             summary["robustness"] = {s.name: search_contact(
-                ContactChecker(comparison.task, task, s), MisalignmentBox.of(task),
-                s.name).summary() for s in [comparison.strategies[k] for k in (0, 2, 4)]}
+                ContactChecker(comparison.task, space, s), space, s.name,
+                evaluations=REFINE_EVALUATIONS + 10 * len(space.numbers)).summary()
+                for s in [comparison.strategies[k] for k in (0, 2, 4)]}
         with staged_output(args.out) as out:
             (out / "summary.yaml").write_text(yaml.safe_dump(summary, sort_keys=False,
                                                              allow_unicode=True))

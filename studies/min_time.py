@@ -2,7 +2,7 @@
 
     python -m studies.min_time --chamfer 45 [--task FILE] [--robot FILE] [-N 100]
                                [--signs all] [--dynamics linearised|nonlinear] [--out DIR]
-                               [--servo-hz HZ] [--cases-only | --robust] [--no-recommended]
+                               [--servo-hz HZ] [--cases-only | --nominal] [--no-recommended]
                                [--no-figures] [--no-contact]
 
 Plans the paper's baseline (step responses, min-curve, constant speed), solves the
@@ -98,21 +98,24 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
                              "optimum and the ratio of the plan's cycle to the slowest "
                              "(half a minute more; python -m studies.cycle always reports it)")
     parser.add_argument("--cases-only", action="store_true",
-                        help="hand out the fastest plan verified on the task's cases alone, "
-                             "without searching the misalignment box (by default the plan "
-                             "handed out is also searched over the whole box, 256 Sobol points "
-                             "and local climbs as python -m studies.robustness, and slowed "
-                             "until the search finds nothing over the allowable: a minute or "
-                             "two more; in summary.yaml's `recommended.robustness` and "
-                             "`.robust_steps`)")
-    parser.add_argument("--robust", action="store_true",
-                        help="the default, named as in python -m studies.cycle: the plan "
-                             "handed out is searched over the misalignment box and safe there")
+                        help="hand out the fastest plan verified on the task's cases alone, at "
+                             "the nominal values, without searching the uncertainty set (by "
+                             "default the plan handed out is safe over the set: the "
+                             "misalignment box and every range the task and robot files state, "
+                             "searched by 256 Sobol points over every dimension and local "
+                             "climbs, and where the plan of the task's cases overloads a point "
+                             "of it, the robust optimum: the contact-consistent optimum over "
+                             "scenarios of the set, by an exchange; summary.yaml's "
+                             "`recommended.robustness` and `.exchange`)")
+    parser.add_argument("--nominal", action="store_true",
+                        help="plan at the nominal values alone: the plan handed out is safe "
+                             "over the misalignment box, every other number at its nominal "
+                             "value (the ranges the files state are left out)")
     args = parser.parse_args(argv)
     check_arguments(args)
-    if args.robust and (args.cases_only or args.no_contact or args.no_recommended):
-        raise InputError("--robust: not with --cases-only, --no-contact or --no-recommended "
-                         "(each leaves out the box search of the plan handed out)")
+    if args.nominal and (args.cases_only or args.no_contact or args.no_recommended):
+        raise InputError("--nominal: not with --cases-only, --no-contact or --no-recommended "
+                         "(each leaves out the search of the plan handed out)")
     if args.cases_only and (args.no_contact or args.no_recommended):
         raise InputError("--cases-only: concerns the recommended plan; drop "
                          "--no-contact and --no-recommended")
@@ -410,20 +413,24 @@ def with_box_corner(task: Task, cases: list[Case]) -> list[Case]:
                             label="the misalignment box's deepest point")]
 
 
-def print_recommended(recommended, robustness, steps: list[dict] | None) -> None:
-    """The recommended plan's lines: how it was made safe over the box, the box's finding,
-    the per-case reference, and what to program."""
+def print_recommended(recommended, robustness, exchange) -> None:
+    """The recommended plan's lines: how it was made safe over the uncertainty set, the set's
+    finding, the per-case reference, and what to program."""
     if recommended is None:
         return
     failed = {k: v for k, v in recommended.parts.items() if not v.startswith(("built", "not"))}
     for part, why in failed.items():
         print(f"{part.replace('_', ' ')}: {why}")
-    if steps is not None and len(steps) > 1:
-        print(f"robust plan: {recommended.basis}")
+    if exchange is not None:
+        print(f"robust plan: {recommended.basis}; rounds: " + "; ".join(
+            f"{r['round']}: {r['cycle_s'] * 1e3:.2f} ms, worst "
+            f"{max(r['worst_ratio'], r['worst_exact_ratio'] or 0):.3f}" for r in exchange.rounds))
+        print_yardsticks(exchange.yardsticks)
+        print_costs(exchange)
     if robustness is not None:
         print(box_line(robustness))
     elif recommended.box is not None and recommended.box.get("fits_without_touching"):
-        print(f"misalignment box: every point of it fits the hole without touching (its deepest "
+        print(f"uncertainty set: every point of it fits the hole without touching (its deepest "
               f"point's chamfer end lies {-recommended.box['deepest_chamfer_end_m'] * 1e6:.3f} "
               f"µm above first contact): nothing to search")
     ref = recommended.optimum.reference if recommended.optimum is not None else None
@@ -434,6 +441,37 @@ def print_recommended(recommended, robustness, steps: list[dict] | None) -> None
     print(recommended.instruction())
 
 
+def print_yardsticks(sticks: dict) -> None:
+    """The plans the robust one beats, safe at the same points."""
+    for key, label in (("nominal_played_slower", "the nominal plan played slower"),
+                       ("paper_made_safe", "the paper's strategy capped")):
+        y = sticks.get(key)
+        if not y:
+            continue
+        if "failed" in y:
+            print(f"yardstick, {label}: {y['failed']}")
+            continue
+        print(f"yardstick, {label} to be safe at the same {sticks['points']} points: cycle "
+              f"{y['cycle_s'] * 1e3:.2f} ms (worst {y['worst_ratio']:.3f}, exact "
+              f"{y['worst_exact_ratio']:.3f})")
+
+
+def print_costs(exchange) -> None:
+    """What each uncertainty costs: the cycle if that range were its nominal value alone."""
+    from ocp.problem.uncertainty import shown
+
+    if not exchange.costs:
+        return
+    print(f"what each uncertainty costs (the robust plan {exchange.strategy.cycle_s * 1e3:.2f} "
+          "ms; the cycle if that range were its nominal value alone, at most: the plan played "
+          "faster until its scenarios, at that value, reach its margin):")
+    for u, c in zip(exchange.space.numbers, exchange.costs):
+        unit, factor, name = shown(u)
+        print(f"  {name:<22} {u.lo * factor:.4g}–{u.hi * factor:.4g} {unit:<8} "
+              f"{c['cycle_if_nominal_s'] * 1e3:8.2f} ms  (saves {c['saving_at_least_s'] * 1e3:.2f} "
+              "ms or more)")
+
+
 def without_rigid_plan(args: argparse.Namespace, task: Task, robot_path: Path,
                        cases: list[Case], insertion: InsertionTask, reason: str,
                        say: Progress, start: float) -> int:
@@ -441,14 +479,13 @@ def without_rigid_plan(args: argparse.Namespace, task: Task, robot_path: Path,
     the recommended plan from the plans in the compliant contact alone (no min-curve, so no
     paper's strategy made safe: the largest safe constant speed starts the optimiser)."""
     from ocp.contact_plan.recommended import recommended_plan, robust_plan
-    from ocp.problem.misalignments import MisalignmentBox
 
     recommended = recommended_plan(insertion, None, args.servo_hz, say,
                                    reference=args.reference)
     robustness = steps = None
     if not args.cases_only:
-        recommended, robustness, steps = robust_plan(insertion, task, None, recommended,
-                                                     MisalignmentBox.of(task), say=say)
+        recommended, robustness, steps = robust_plan(insertion, uncertainty(args, task),
+                                                     None, recommended, say=say)
     with staged_output(args.out) as out:
         data = {**task_summary(task, robot_path, cases),
                 "rigid_plan": {"status": "infeasible", "reason": reason},
@@ -488,11 +525,10 @@ def plans_in_contact(args: argparse.Namespace, model: ScaraModel, task: Task, ca
                                        reference=args.reference, cap_search=cap)
         if not args.cases_only:
             from ocp.contact_plan.recommended import robust_plan
-            from ocp.problem.misalignments import MisalignmentBox
 
             # the same insertion task: its rule's bound problems are built once
-            recommended, robustness, steps = robust_plan(insertion, task, b, recommended,
-                                                            MisalignmentBox.of(task), say=say)
+            recommended, robustness, steps = robust_plan(insertion, uncertainty(args, task),
+                                                         b, recommended, say=say)
     if args.start_height is not None:
         from ocp.contact_plan.comparison import compare_strategies  # only the cycle needs it
         from ocp.contact_plan.insertion import InsertionTask
@@ -516,7 +552,7 @@ def write_outputs(out: Path, args: argparse.Namespace, data: dict, cases: list[C
         if robustness is not None:
             data["recommended"]["robustness"] = robustness.summary()
         if steps is not None:
-            data["recommended"]["robust_steps"] = steps
+            data["recommended"]["exchange"] = steps.summary()
         write_recommended(out / "recommended.csv", recommended)
         files.append("recommended.csv")
         if robustness is not None:
@@ -533,16 +569,40 @@ def write_outputs(out: Path, args: argparse.Namespace, data: dict, cases: list[C
     return files
 
 
+def uncertainty(args: argparse.Namespace, task: Task):
+    """The set the plan handed out is safe over: the box × the files' ranges (the box alone
+    with --nominal)."""
+    from models.robot import DEFAULT_ROBOT, load_robot
+    from ocp.problem.uncertainty import UncertaintySet
+
+    robot = load_robot(args.robot or DEFAULT_ROBOT)
+    return UncertaintySet.nominal(task, robot) if args.nominal else UncertaintySet(task, robot)
+
+
 def box_line(search) -> str:
-    """What the search over the misalignment box found against the plan handed out."""
-    dx, dy, dtheta = search.worst.points[0]
+    """What the search over the uncertainty set found against the plan handed out."""
+    space = search.box
+    worst = search.worst.points[0]
+    dx, dy, dtheta = worst[:3]
+    values = "".join(f", {name}" for name in value_texts(space, worst))
     where = (f"worst found {search.worst_ratio:.3f} of its allowable at dx {dx * 1e6:.2f} µm, "
-             f"dy {dy * 1e6:.2f} µm, dθz {dtheta * 1e3:.3f} mrad")
+             f"dy {dy * 1e6:.2f} µm, dθz {dtheta * 1e3:.3f} mrad{values}")
     if search.safe:
-        return f"misalignment box: no sample or climb exceeds the allowable ({where})"
-    return (f"misalignment box: NOT safe for every part: {search.exceed} of "
-            f"{len(search.samples.ratio)} samples exceed the allowable, {where}; "
-            f"python -m studies.robustness plans against the box")
+        return (f"safe over: {space.describe()} (searched: {len(search.samples.ratio)} samples "
+                f"and {len(search.climbs)} climbs; {where})")
+    return (f"uncertainty set: NOT safe for every part: {search.exceed} of "
+            f"{len(search.samples.ratio)} samples exceed the allowable, {where}")
+
+
+def value_texts(space, point) -> list[str]:
+    """Each uncertain number's value at a point, as shown."""
+    from ocp.problem.uncertainty import shown
+
+    out = []
+    for u, v in zip(space.numbers, point[3:]):
+        unit, factor, name = shown(u)
+        out.append(f"{name} {v * factor:.4g}" + (f" {unit}" if unit else ""))
+    return out
 
 
 def write_recommended(path: Path, plan) -> None:

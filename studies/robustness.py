@@ -39,6 +39,7 @@ from models.scara import ScaraModel
 from ocp.contact_plan.contact_optimum import contact_optimum
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.robustness import (
+    REFINE_EVALUATIONS,
     REFINE_STARTS,
     ContactChecker,
     ContactSearch,
@@ -48,6 +49,7 @@ from ocp.contact_plan.robustness import (
 from ocp.contact_plan.strategies import largest_safe_cap, largest_safe_speed
 from ocp.problem.misalignments import SAMPLES, SEED, MisalignmentBox, signed
 from ocp.problem.task import Task
+from ocp.problem.uncertainty import UncertaintySet
 from ocp.rigid_plan.baseline import plan_baseline
 from ocp.rigid_plan.robustness import rigid_claim, robust_rigid_plan
 from studies._cli import Progress, common_arguments, run, staged_output, task_arguments, task_inputs
@@ -69,7 +71,11 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--plan", choices=PLANS, default="paper-safe",
                         help="the strategy searched in the contact (default: paper-safe)")
     parser.add_argument("--samples", type=int, default=SAMPLES,
-                        help=f"Sobol points of the box (default {SAMPLES})")
+                        help=f"Sobol points of the set (default {SAMPLES})")
+    parser.add_argument("--nominal", action="store_true",
+                        help="the misalignment box alone, every other number at its nominal "
+                             "value (by default the box × every range the task and robot "
+                             "files state)")
     parser.add_argument("--seed", type=int, default=SEED, help="the Sobol scrambling's seed")
     parser.add_argument("--starts", type=int, default=REFINE_STARTS,
                         help="local climbs from the worst samples")
@@ -118,7 +124,7 @@ def rigid_part(model: ScaraModel, task: Task, cases: list, samples: int, seed: i
     return sections
 
 
-def contact_part(model: ScaraModel, task: Task, cases: list, box: MisalignmentBox,
+def contact_part(model: ScaraModel, task: Task, cases: list, space: UncertaintySet,
                  args: argparse.Namespace, say: Progress) -> tuple[dict, ContactSearch]:
     """The chosen plan, its search through the contact and, with --exchange-rounds, its
     exchange: the summary's sections and the search."""
@@ -140,17 +146,18 @@ def contact_part(model: ScaraModel, task: Task, cases: list, box: MisalignmentBo
         args.plan]
     say(f"plan: {args.plan}")
     strategy = planner(insertion, stepper)
-    say(f"contact search: {args.samples} points of the box through the stepper, "
-        f"{args.starts} climbs, the worst through the exact simulation")
+    say(f"contact search: {args.samples} points of the set ({space.describe()}) through the "
+        f"stepper, {args.starts} climbs, the worst through the exact simulation")
     t0 = time.perf_counter()
-    found = search_contact(ContactChecker(insertion, task, strategy), box, strategy.name,
-                           args.samples, args.seed, args.starts)
+    found = search_contact(ContactChecker(insertion, space, strategy), space, strategy.name,
+                           args.samples, args.seed, args.starts,
+                           evaluations=REFINE_EVALUATIONS + 10 * len(space.numbers))
     sections: dict = {"contact_search": {**found.summary(), "cycle_s": float(strategy.cycle_s),
                                          "search_s": time.perf_counter() - t0}}
     if args.exchange_rounds:
         say("contact exchange: the plan re-planned with the worst point added")
         sections["contact_exchange"] = robust_strategy(
-            model, task, cases, planner, box, args.exchange_rounds, args.samples, args.seed,
+            model, task, cases, planner, space, args.exchange_rounds, args.samples, args.seed,
             args.starts, say=say, first=(strategy, found), added=args.add).summary()
     return sections, found
 
@@ -160,15 +167,17 @@ def main(argv: list[str] | None = None) -> int:
     args = arguments(argv)
     say = Progress(args.quiet)
     task, model, cases = task_inputs(args)
-    box = MisalignmentBox.of(task)
+    space = (UncertaintySet.nominal if args.nominal else UncertaintySet)(task, model.robot)
+    box = space.box
     summary: dict = {"box": {"d_m": box.d, "dtheta_rad": box.dtheta, "samples": args.samples,
-                             "seed": args.seed}}
+                             "seed": args.seed}, "over": space.describe(),
+                     "ranges": space.summary()}
 
     say("rigid claim and rigid exchange: the min-curve against the box (the paper's signs, "
         "every sign), in another process beside the contact part")
     with Forked(rigid_part, model, task, cases, args.samples, args.seed,
                 args.rigid_rounds) as rigid:
-        contact, found = contact_part(model, task, cases, box, args, say)
+        contact, found = contact_part(model, task, cases, space, args, say)
         summary.update({**rigid.result(), **contact})
     summary["task"] = task.raw
     summary["wall_time_s"] = time.perf_counter() - start
@@ -180,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         written = ["summary.yaml", "samples.csv"]
         if not args.no_figures:
             marks = np.array([signed(c) for c in cases])
-            plot_map(out / "fig_peak_map.png", found, box, marks, [c.name for c in cases])
+            plot_map(out / "fig_peak_map.png", found, space, marks, [c.name for c in cases])
             plot_histogram(out / "fig_peak_histogram.png", found)
             written += ["fig_peak_map.png", "fig_peak_histogram.png"]
     if not args.quiet:

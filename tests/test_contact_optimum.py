@@ -113,15 +113,17 @@ def test_trial_points_values_are_the_shooting_functions_bits(model, task):
 
 
 def test_the_cases_shooting_split_over_threads_gives_the_bits_of_one_call(model, task):
-    """The cases in groups, each group's compiled call in its own thread, give the rows, the
-    energies and their Jacobian of one call of every case, to the bit: the solver's path does
-    not depend on how many threads share the cases."""
+    """The cases in groups, each group's compiled call in its own thread (the last group
+    padded to the others' size), give the rows, the energies and their Jacobian of one call
+    of every case, to the bit: the solver's path does not depend on how many threads share
+    the cases, nor on the padding."""
     from ocp.contact_plan.contact_ocp import Shooting
 
     cases = [c for c in build_cases(task) if c.name in "adh"]
     insertion = InsertionTask.of(model, task, cases)
     one, split = (Shooting(insertion, 4, 300, 1, 2e-8, 0.01, threads=n) for n in (1, 2))
-    assert [len(p[2].T) for p in split.parts] == [2, 1]
+    # two groups of two columns, the second padded with a copy of its one case
+    assert [(p[2].shape[1], p[4]) for p in split.parts] == [(2, 2), (2, 1)]
     for x in (np.array([0.3, 0.7, 2.0]), np.array([0.05, 0.9, 1.1])):
         value, J = one.evaluate(x)
         assert value[:one.n_rows].max() > 0.5          # the cases pressed

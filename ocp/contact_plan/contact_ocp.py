@@ -62,6 +62,7 @@ MARGIN = 0.01        # the optimiser plans within 1 − MARGIN of every allowabl
                      # the largest gap measured between its in-loop simulation and the exact one
                      # (0.43 % of a peak, 0.11 % of a bound; MODEL.md §18)
 SCREEN = 0.5         # a load row enters the NLP once it reaches this
+GROUP = 4            # cases per compiled call of the shooting function at most
 SAMPLES = 2001       # samples of the profile handed out (linear in between)
 THREADS = min(2, os.cpu_count() or 1)   # the cases' shooting split over this many threads
                      # (the compiled calls run without the GIL): a start whose partner is done
@@ -123,11 +124,18 @@ class Shooting(ca.Callback):
         P = np.column_stack([law_parameters(c, task.law, gripper, smooth) for c in task.cases])
         R = arm_parameters(task.model, task.cases)
         # each case's steps are its own: the cases in consecutive groups, each group one
-        # compiled call, give the same bits as one call of them all
-        groups = np.array_split(np.arange(n), max(1, min(threads, n)))
-        self.parts = [(Direct(shooting(len(g), steps, coefficients, every)),
-                       Direct(shooting_values(len(g), steps, coefficients, every)), P[:, g],
-                       R[:, g]) for g in groups]
+        # compiled call, give the same bits as one call of them all; groups of at most GROUP
+        # (the last padded with its last case), so that one compiled library serves any
+        # number of cases (an exchange's scenarios grow round by round)
+        size = min(GROUP, -(-n // max(1, min(threads, n))))
+        groups = [np.arange(k, min(k + size, n)) for k in range(0, n, size)]
+        self.parts = []
+        for g in groups:
+            padded = np.r_[g, np.full(size - len(g), g[-1])]
+            self.parts.append((Direct(shooting(size, steps, coefficients, every)),
+                               Direct(shooting_values(size, steps, coefficients, every)),
+                               P[:, padded], R[:, padded], len(g)))
+        self.threads = threads
         self.lim = limit_parameters(task.limits)
         self.h = task.chamfer_end
         self.picked = len(range(0, steps, every))
@@ -140,18 +148,25 @@ class Shooting(ca.Callback):
     def _across(self, which: int, c: np.ndarray, T: float) -> list[np.ndarray]:
         """The compiled function `which` (0: with the sensitivities, 1: values) of every group
         of cases, each in its own thread, their outputs joined case after case."""
+        axes = (0, 0, 0, 1) if which == 0 else (0, 1)
+
         def run(part: tuple) -> list[np.ndarray]:
-            return part[which](c, T, self.h, part[2], part[3], self.lim)
+            out = part[which](c, T, self.h, part[2], part[3], self.lim)
+            real, size = part[4], part[2].shape[1]
+            if real == size:
+                return out
+            # the padding's outputs dropped: along each output's case axis, its slowest
+            return [a[:a.shape[0] // size * real] if axis == 0 else a[:, :real]
+                    for a, axis in zip(out, axes)]
 
         if len(self.parts) == 1:
             out = [run(self.parts[0])]
         else:     # a pool per call: the Shooting is used in forked processes
-            with ThreadPoolExecutor(len(self.parts)) as pool:
+            with ThreadPoolExecutor(min(len(self.parts), self.threads)) as pool:
                 out = list(pool.map(run, self.parts))
         # joined along each output's case axis: the rows' and their derivatives' slowest
         # index; the energies (cases, 1) with the sensitivities, (1, cases) without; energy_x
         # (K + 1, cases)
-        axes = (0, 0, 0, 1) if which == 0 else (0, 1)
         return [np.concatenate(parts, axis=a) for parts, a in zip(zip(*out), axes)]
 
     def get_n_in(self) -> int:

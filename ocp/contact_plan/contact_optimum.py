@@ -30,7 +30,7 @@ from models.contact import exact_functions
 from models.errors import InfeasibleError
 from models.processes import forked_map, process_count
 from models.wall_bound import bound_functions
-from ocp.contact_plan.contact_ocp import ContactOCP, OCPSolution
+from ocp.contact_plan.contact_ocp import MARGIN, ContactOCP, OCPSolution
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.safety import Verdict
 from ocp.contact_plan.strategies import Strategy
@@ -116,11 +116,13 @@ def fitted_start(ocp: ContactOCP, s: Strategy) -> np.ndarray:
     return ocp.fit(t, np.minimum(z, ocp.h), T)
 
 
-def starts_for(ocp: ContactOCP, first: Strategy, others: list[Strategy]) -> list[tuple[str, np.ndarray]]:
-    """The NLP's starts: the given strategies fitted to its family, then smooth shapes."""
+def starts_for(ocp: ContactOCP, first: Strategy, others: list[Strategy],
+               fractions: tuple[float, ...] = START_FRACTIONS) -> list[tuple[str, np.ndarray]]:
+    """The NLP's starts: the given strategies fitted to its family, then smooth shapes over
+    `fractions` of the first's crossing."""
     out = [(s.name, fitted_start(ocp, s)) for s in [first, *others]]
     T0 = first.crossing_s
-    for f in START_FRACTIONS:
+    for f in fractions:
         T = f * T0
         t = np.linspace(0.0, T, 201)
         out.append((f"smoothstep over {T * 1e3:.1f} ms", ocp.fit(t, ocp.h * smoothstep(t / T), T)))
@@ -283,16 +285,21 @@ def in_parallel(function: Callable, items: list, workers: int) -> list:
 
 def contact_optimum(task: InsertionTask, start: Strategy, others: list[Strategy] = (),
                     workers: int | None = None, reference: bool = True,
-                    say: Callable[[str], None] = lambda s: None) -> ContactOptimum:
+                    say: Callable[[str], None] = lambda s: None,
+                    fractions: tuple[float, ...] = START_FRACTIONS,
+                    stages: tuple[int, ...] = STAGES, margin: float = MARGIN) -> ContactOptimum:
     """The module's answer for a task, started from `start` (the paper's strategy made safe),
-    the `others` (e.g. the largest safe constant speed) and smooth shapes. InfeasibleError if
-    no start's answer is verified safe: nothing unverified is handed out."""
+    the `others` (e.g. the largest safe constant speed) and smooth shapes over `fractions` of
+    the start's crossing (none: the given starts alone), on the families of `stages`, within
+    `margin` of every allowable. InfeasibleError if no start's answer is verified safe:
+    nothing unverified is handed out."""
     began = time.perf_counter()
     workers = process_count(workers)
     longest = max(s.crossing_s for s in [start, *others])
-    ocps = [ContactOCP(task, T_max=2.0 * longest, coefficients=K) for K in STAGES]
+    ocps = [ContactOCP(task, T_max=2.0 * longest, coefficients=K, margin=margin)
+            for K in stages]
     ocp = ocps[-1]
-    items = starts_for(ocps[0], start, list(others))
+    items = starts_for(ocps[0], start, list(others), fractions)
     # the starts share the processes; within one, the exact simulation runs its cases in turn
     _WORKER["ocps"] = ocps
     coarse = in_parallel(_first_stage, items, workers)

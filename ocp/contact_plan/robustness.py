@@ -40,18 +40,9 @@ from models.wall_bound import bounds as wall_bounds
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.safety import Verdict, hand_compliance
 from ocp.contact_plan.strategies import Strategy
-from ocp.problem.cases import Case, case_for
-from ocp.problem.misalignments import (
-    SAMPLES,
-    SEED,
-    MisalignmentBox,
-    cases_at,
-    deepest_case,
-    grid_points,
-    signed,
-    sobol_points,
-)
-from ocp.problem.task import Task
+from ocp.problem.cases import Case
+from ocp.problem.misalignments import SAMPLES, SEED, sobol_points
+from ocp.problem.uncertainty import UncertaintySet
 
 CHUNK = 32          # cases per stacked run of the stepper (compiled once, 2.5 s; 256 at once
                     # take 24 s to compile); the stacks share the task's worker processes
@@ -66,7 +57,7 @@ class Peaks:
     """Per point of the box: the largest simulated load / allowable per load row until the
     strategy is in the hole, the energy then, and the bound on every later load."""
 
-    points: np.ndarray    # (n, 3) signed misalignments
+    points: np.ndarray    # (n, dims) points of the set: signed misalignments, then values
     rows: np.ndarray      # (n, ROWS)
     energy: np.ndarray    # (n,), J
     bound: np.ndarray     # (n,) later bound / allowable
@@ -85,16 +76,18 @@ class Peaks:
 
 
 class ContactChecker:
-    """One strategy of an insertion task against any points of the box. `bounds`: False
+    """One strategy of an insertion task against any points of an uncertainty set (each
+    point simulated with its own numbers: `UncertaintySet.scenario`). `bounds`: False
     leaves the later bound out (the ratio is then the simulated peak alone: for tests and
     quick looks, not for a verdict)."""
 
-    def __init__(self, task: InsertionTask, problem: Task, strategy: Strategy,
+    def __init__(self, task: InsertionTask, space: UncertaintySet, strategy: Strategy,
                  chunk: int = CHUNK, bounds: bool = True):
-        self.task, self.problem, self.strategy, self.chunk = task, problem, strategy, chunk
+        self.task, self.space, self.strategy, self.chunk = task, space, strategy, chunk
         self.bounds = bounds
-        self.deepest = deepest_case(problem, task.cases)
-        self.end = float(strategy.crossing_s) if self.deepest in task.cases else \
+        self.deepest = space.deepest(task.cases)
+        self.end = float(strategy.crossing_s) if \
+            self.deepest.chamfer_end <= task.chamfer_end else \
             task.crossing_time(strategy.t, strategy.z, self.deepest.chamfer_end)
         self.warm: dict | None = None   # within a climb: the last point's bound, a start
         self.evaluations = 0
@@ -140,16 +133,16 @@ class ContactChecker:
                                 self.task.workers))
         rows, energy, bound = (np.concatenate([p[j] for p in parts]) for j in range(3))
         self.evaluations += n
-        return Peaks(np.array([signed(c) for c in cases]), rows, energy, bound)
+        return Peaks(np.array([self.space.point_of(c) for c in cases]), rows, energy, bound)
 
     def peaks(self, points: np.ndarray, bounds: bool | None = None) -> Peaks:
         """`peaks_of` the points' cases; the aligned point (0, 0, 0) touches nothing: 0."""
         points = np.atleast_2d(np.asarray(points, float))
-        moved = np.any(points != 0.0, axis=1)
+        moved = np.any(points[:, :3] != 0.0, axis=1)
         out = Peaks(points.copy(), np.zeros((len(points), len(row_names(self.task.limits.mode)))),
                     np.zeros(len(points)), np.zeros(len(points)))
         if moved.any():
-            got = self.peaks_of(cases_at(self.problem, points[moved]), bounds)
+            got = self.peaks_of(self.space.scenarios(points[moved]), bounds)
             out.rows[moved], out.energy[moved], out.bound[moved] = got.rows, got.energy, got.bound
         return out
 
@@ -164,9 +157,9 @@ class ContactChecker:
         subproblems only share the calls)."""
         points = np.atleast_2d(np.asarray(points, float))
         out = np.zeros(len(points))        # the aligned point touches nothing
-        moved = np.flatnonzero(np.any(points != 0.0, axis=1))
+        moved = np.flatnonzero(np.any(points[:, :3] != 0.0, axis=1))
         if len(moved):
-            rows, _, bound = self._stack(cases_at(self.problem, points[moved]), len(moved),
+            rows, _, bound = self._stack(self.space.scenarios(points[moved]), len(moved),
                                          self.bounds, [warm[k] for k in moved])
             out[moved] = np.maximum(rows.max(axis=1), bound)
         self.evaluations += len(moved)
@@ -182,10 +175,11 @@ def _stack_in_worker(job: tuple[list[Case], int, bool]) -> tuple[np.ndarray, ...
 
 @dataclass
 class ContactSearch:
-    """The box searched against one strategy."""
+    """The uncertainty set (`box`: the misalignment box alone where nothing else is
+    uncertain) searched against one strategy."""
 
     plan: str
-    box: MisalignmentBox
+    box: UncertaintySet
     rows: tuple[str, ...]        # the load rows' names
     samples: Peaks
     cases: Peaks                 # the task's own cases, through the same stacked runs
@@ -216,21 +210,22 @@ class ContactSearch:
         exact = self.exact_ratio
         return self.worst_ratio <= 1.0 and (exact is None or exact <= 1.0)
 
-    def exceeding(self, most: int, spacing: float = 0.1) -> np.ndarray:
-        """Up to `most` points found over the allowable, worst first: the worst point, the
-        climbs' ends and the samples, each at least `spacing` from those kept before it (in
-        the box's unit coordinates), so that one round of an exchange can cover several
-        exposed regions."""
-        found = [(self.worst_ratio, self.worst.points[0])]
+    def exceeding(self, most: int, spacing: float = 0.1, above: float = 1.0) -> np.ndarray:
+        """Up to `most` points found over `above` of the allowable, worst first: the worst
+        point (the exact simulation's ratio if it was checked, when higher), the climbs' ends
+        and the samples, each at least `spacing` from those kept before it (in the set's unit
+        coordinates), so that one round of an exchange can cover several exposed regions."""
+        worst = max(self.worst_ratio, self.exact_ratio or 0.0)
+        found = [(worst, self.worst.points[0])]
         found += [(c["ratio"], np.asarray(c["to"])) for c in self.climbs]
         found += list(zip(self.samples.ratio, self.samples.points))
         kept: list[np.ndarray] = []
         for ratio, p in sorted(found, key=lambda f: -f[0]):
-            if ratio <= 1.0 or len(kept) == most:
+            if ratio <= above or len(kept) == most:
                 break
             if all(np.linalg.norm(self.box.unit(p) - self.box.unit(k)) >= spacing for k in kept):
                 kept.append(p)
-        return np.array(kept).reshape(-1, 3)
+        return np.array(kept).reshape(-1, self.box.dims)
 
     def percentiles(self) -> dict[str, float]:
         """Where each of the task's cases stands among the samples: the share of samples
@@ -249,13 +244,15 @@ class ContactSearch:
         s = self.samples.ratio
         return {
             "plan": self.plan,
-            "box": {"d_m": self.box.d, "dtheta_rad": self.box.dtheta,
+            "box": {"d_m": self.box.box.d, "dtheta_rad": self.box.box.dtheta,
                     "every_sign": not self.box.positive},
+            "over": self.box.describe(), "ranges": self.box.summary(),
             "samples": len(s), "exceed": self.exceed,
             "ratio_quantiles": {q: float(np.quantile(s, p)) for q, p in
                                 (("min", 0.0), ("median", 0.5), ("p90", 0.9), ("max", 1.0))},
             "worst": {"dx_m": float(w.points[0, 0]), "dy_m": float(w.points[0, 1]),
                       "dtheta_rad": float(w.points[0, 2]), "ratio": self.worst_ratio,
+                      "values": self.box.values(w.points[0]),
                       "simulated_peak_ratio": float(w.peak[0]),
                       "later_bound_ratio": float(w.bound[0]),
                       "peak_per_load": dict(zip(self.rows, map(float, w.rows[0]))),
@@ -268,7 +265,7 @@ class ContactSearch:
         }
 
 
-def climb(checker: ContactChecker, box: MisalignmentBox, start: np.ndarray,
+def climb(checker: ContactChecker, box: UncertaintySet, start: np.ndarray,
           evaluations: int, ratio: Callable[[np.ndarray], float] | None = None
           ) -> tuple[np.ndarray, float, int]:
     """Bounded Nelder–Mead on −ratio from `start`, in the box's unit coordinates; the best
@@ -288,10 +285,11 @@ def climb(checker: ContactChecker, box: MisalignmentBox, start: np.ndarray,
         return -value
 
     u0 = box.unit(start)
-    simplex = [u0] + [np.where(np.arange(3) == j, u0[j] + (0.1 if u0[j] <= 0.9 else -0.1), u0)
-                      for j in range(3)]
+    n = len(u0)
+    simplex = [u0] + [np.where(np.arange(n) == j, u0[j] + (0.1 if u0[j] <= 0.9 else -0.1), u0)
+                      for j in range(n)]
     try:
-        minimize(f, u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * 3,
+        minimize(f, u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * n,
                  options={"maxfev": evaluations, "xatol": 1e-3, "fatol": 1e-4,
                           "initial_simplex": np.array(simplex)})
     finally:
@@ -300,7 +298,7 @@ def climb(checker: ContactChecker, box: MisalignmentBox, start: np.ndarray,
     return point, value, len(seen)
 
 
-def climbs_together(checker: ContactChecker, box: MisalignmentBox, starts: np.ndarray,
+def climbs_together(checker: ContactChecker, box: UncertaintySet, starts: np.ndarray,
                     evaluations: int) -> list[tuple[np.ndarray, float, int]]:
     """`climb` from each start, the climbs side by side: each runs in a thread, and every
     round the points all live climbs ask for are judged in one stack (`ContactChecker.ratios`,
@@ -365,11 +363,13 @@ def climbs_together(checker: ContactChecker, box: MisalignmentBox, starts: np.nd
     return results
 
 
-def climbs_from(checker: ContactChecker, box: MisalignmentBox, starts: np.ndarray,
+def climbs_from(checker: ContactChecker, box: UncertaintySet, starts: np.ndarray,
                 evaluations: int) -> list[tuple[np.ndarray, float, int]]:
     """`climb` on the checker's ratio from each start: the starts shared round-robin among
     the task's worker processes (forked), each worker's climbs side by side
     (`climbs_together`)."""
+    if not len(starts):
+        return []
     workers = min(process_count(checker.task.workers), len(starts))
     for size in range(1, -(-len(starts) // workers) + 1):
         stepper_run(size, STEPS)          # the stacks a worker's climbs make, and the bound,
@@ -398,7 +398,7 @@ class BoxSamples:
     through the stepper, against one strategy (`search_contact` goes on from here)."""
 
     checker: ContactChecker
-    box: MisalignmentBox
+    box: UncertaintySet
     plan: str
     stacked: Peaks               # the cases, then the samples, then the lattice points
     n_cases: int
@@ -424,20 +424,19 @@ class BoxSamples:
         return int(np.sum(self.drawn.ratio > 1.0))
 
 
-def sample_box(checker: ContactChecker, box: MisalignmentBox, plan: str = "",
+def sample_box(checker: ContactChecker, box: UncertaintySet, plan: str = "",
                samples: int = SAMPLES, seed: int = SEED, points: np.ndarray | None = None,
                lattice_starts: bool = True) -> BoxSamples:
     """Step 1 of the module docstring (`points` instead of the Sobol ones, if given;
     `lattice_starts`: the box's 26 lattice points too, not counted among the samples)."""
     task = checker.task
     pts = sobol_points(box, samples, seed) if points is None else np.atleast_2d(points)
-    lattice = grid_points(box, 3, 3, 3)
-    lattice = lattice[np.any(lattice != 0.0, axis=1)] if lattice_starts else lattice[:0]
-    stacked = checker.peaks(np.vstack([[signed(c) for c in task.cases], pts, lattice]))
+    lattice = box.lattice() if lattice_starts else np.zeros((0, box.dims))
+    stacked = checker.peaks(np.vstack([[box.point_of(c) for c in task.cases], pts, lattice]))
     return BoxSamples(checker, box, plan, stacked, len(task.cases), len(pts))
 
 
-def search_contact(checker: ContactChecker, box: MisalignmentBox, plan: str = "",
+def search_contact(checker: ContactChecker, box: UncertaintySet, plan: str = "",
                    samples: int = SAMPLES, seed: int = SEED, starts: int = REFINE_STARTS,
                    evaluations: int = REFINE_EVALUATIONS, exact: bool = True,
                    points: np.ndarray | None = None, lattice_starts: bool = True,
@@ -469,19 +468,19 @@ def search_contact(checker: ContactChecker, box: MisalignmentBox, plan: str = ""
                        "evaluations": spent})
         if v > worst.ratio[0]:
             worst = checker.peaks(p[None])
-    verdict = exact_check(task, checker.problem, worst.points[0], checker.strategy) if exact \
-        else None
+    verdict = exact_check(task, box, worst.points[0], checker.strategy) if exact else None
     return ContactSearch(sampled.plan, box, row_names(task.limits.mode), drawn, own,
                          [c.name for c in task.cases], worst, climbs, verdict,
                          checker.evaluations)
 
 
-def exact_check(task: InsertionTask, problem: Task, point: np.ndarray, s: Strategy) -> Verdict:
-    """The safety rule on the exact simulation for one point of the box, beside the deepest
-    case (`deepest_case`: 'in the hole' is the search's instant); the point's verdict
-    first."""
-    deepest = deepest_case(problem, task.cases)
-    pair = InsertionTask(task.model, [case_for(problem, *point, name="worst"), deepest],
+def exact_check(task: InsertionTask, space: UncertaintySet, point: np.ndarray, s: Strategy
+                ) -> Verdict:
+    """The safety rule on the exact simulation for one point of the set, beside the deepest
+    case (`UncertaintySet.deepest`: 'in the hole' is the search's instant); the point's
+    verdict first."""
+    deepest = space.deepest(task.cases)
+    pair = InsertionTask(task.model, [space.scenario(point, "worst"), deepest],
                          task.law, task.limits, task.height, task.insertion_depth, task.v_max,
                          task.a_max, task.workers)
     return pair.verdict(s.t, s.z)
@@ -505,9 +504,9 @@ class ContactExchange:
                 "final_verdict_on_its_cases": self.verdict.status}
 
 
-def robust_strategy(model, problem: Task, cases: list[Case],
+def robust_strategy(model, problem, cases: list[Case],
                     plan: Callable[[InsertionTask, ContactStepper], Strategy],
-                    box: MisalignmentBox, rounds: int = 3, samples: int = SAMPLES,
+                    box: UncertaintySet, rounds: int = 3, samples: int = SAMPLES,
                     seed: int = SEED, starts: int = REFINE_STARTS,
                     evaluations: int = REFINE_EVALUATIONS, say=lambda s: None,
                     first: tuple[Strategy, ContactSearch] | None = None,
@@ -527,7 +526,7 @@ def robust_strategy(model, problem: Task, cases: list[Case],
             s, search = first
         else:
             s = plan(task, ContactStepper(model, cases, task.law, task.limits))
-            search = search_contact(ContactChecker(task, problem, s), box, s.name, samples,
+            search = search_contact(ContactChecker(task, box, s), box, s.name, samples,
                                     seed, starts, evaluations)
         entry = {"round": k + 1, "cases": [c.name for c in cases], "strategy": s.name,
                  "cycle_s": float(s.cycle_s), "crossing_s": float(s.crossing_s),
@@ -548,7 +547,7 @@ def robust_strategy(model, problem: Task, cases: list[Case],
         if not len(points):            # the exact check alone found the worst unsafe
             points = search.worst.points
         suffix = "abcdefghijklmnopqrstuvwxyz" if len(points) > 1 else [""]
-        new = [case_for(problem, *p, name=f"x{k + 1}{suffix[j]}", label="exchange")
+        new = [box.scenario(p, name=f"x{k + 1}{suffix[j]}", label="exchange")
                for j, p in enumerate(points)]
         entry["added"] = ", ".join(c.name for c in new)
         cases += new

@@ -20,7 +20,12 @@ from scipy.optimize import brentq
 from models.contact_stepper import ROWS, row_names
 from models.errors import InfeasibleError
 from ocp.contact_plan.insertion import InsertionTask
-from ocp.contact_plan.moves import arrive_at_speed_time, rest_to_rest_move, rest_to_rest_time
+from ocp.contact_plan.moves import (
+    approach_time,
+    arrive_at_speed_time,
+    rest_to_rest_move,
+    rest_to_rest_time,
+)
 from ocp.contact_plan.safety import Verdict
 from ocp.rigid_plan.baseline import SampledProfile
 from ocp.rigid_plan.profiles import insertion_below
@@ -66,6 +71,23 @@ def stop_and_cross_strategy(task: InsertionTask, profile: SampledProfile) -> Str
     contact, then the crossing profile from rest."""
     return strategy(task, f"full-speed approach, stop, {profile.name}", profile.t, profile.z,
                     0.0, rest_to_rest_time(task.height, task.v_max, task.a_max))
+
+
+def slowed(task: InsertionTask, s: Strategy, factor: float) -> Strategy:
+    """The strategy's crossing played `factor` (≥ 1) times slower: z(t / factor) from first
+    contact to its chamfer's end, met at ż / factor; where `task`'s chamfer ends deeper (a
+    task with deeper cases), the crossing stretched to it in depth and time alike (the same
+    speeds, for longer); then the task's move to the final depth; the approach recomputed
+    for the slower contact speed."""
+    k = int(np.searchsorted(s.t, s.crossing_s, side="right"))
+    t, z = s.t[:k] * factor, s.z[:k]
+    if 0.0 < z[-1] < task.chamfer_end:
+        stretch = task.chamfer_end / z[-1]
+        t, z = t * stretch, z * stretch
+    v_c = s.contact_speed / factor
+    name = s.name if factor == 1.0 else f"{s.name} slowed {factor:.4g}x"
+    return strategy(task, name, t, z, v_c,
+                    float(approach_time(v_c, task.height, task.v_max, task.a_max)))
 
 
 def untouched_strategy(task: InsertionTask, dt: float = 1e-4) -> Strategy:

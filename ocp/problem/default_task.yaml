@@ -34,16 +34,26 @@ signs: paper             # paper: the cases as listed; all: add every sign patte
                          # multi-direction cases (SPEC section 3)
 z_axis_limits: false     # true: the robot file's z-axis speed and acceleration bound the crossing
 
+# An uncertain number is written {value: nominal, range: [lo, hi], source: where from}; the
+# plan handed out is safe over every combination of the ranges (python -m studies.min_time
+# --nominal plans at the values alone). Fields that may carry one: chamfer_deg, peg_width_m,
+# loads.mu, contact.stiffness_N_m, contact.damping_s_m, hole.clearance_m (and, in the robot
+# file, the links, the joints and the gripper).
 contact:                 # the compliant contact that validates profiles (models/contact.py)
-  stiffness_N_m: 1.0e+7  # k_c: vertical contact force per metre of penetration into the chamfer
-                         # (steel parts with a compliant gripper: 1e6-1e8; see MODEL.md)
-  damping_s_m: 0.2       # c_c: Hunt-Crossley damping, lambda = k_c p (1 + c_c dp/dt);
-                         # 0.2 s/m lies in the 0.1-0.5 s/m reported for steel on steel
+  stiffness_N_m:         # k_c: vertical contact force per metre of penetration into the chamfer
+    value: 1.0e+7        # (steel parts with a compliant gripper: 1e6-1e8; see MODEL.md)
+    range: [5.0e+6, 2.0e+7]
+    source: "assumed: a factor of two either way of the nominal, until it is measured"
+  damping_s_m:           # c_c: Hunt-Crossley damping, lambda = k_c p (1 + c_c dp/dt)
+    value: 0.2
+    range: [0.1, 0.5]
+    source: "0.1-0.5 s/m reported for steel on steel"
 
 hole:                    # the hole as the compliant contact models it (SPEC section 7)
-  clearance_m: 1.0e-5    # c: per-side radial clearance; 10 um is the middle of an ISO 286 H7/g6
-                         # fit at 20 mm (diametral clearance 7-41 um). The rigid plan (Eqs. 1-4)
-                         # keeps zero clearance, as in the paper
+  clearance_m:           # c: per-side radial clearance. The rigid plan (Eqs. 1-4) keeps zero
+    value: 1.0e-5        # clearance, as in the paper
+    range: [3.5e-6, 2.05e-5]
+    source: "ISO 286 H7/g6 at 20 mm: diametral clearance 7-41 um, 3.5-20.5 um per side; 10 um its middle"
   insertion_depth_m: 5.0e-3   # L: the insertion ends this far below the chamfer's lower edge (assumed)
   rigid_clearance: false # true: the rigid plan (Eq. 4) counts the clearance too: a case is
                          # through the chamfer at its lower edge h - c tan(alpha), not at h

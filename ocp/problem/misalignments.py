@@ -69,15 +69,16 @@ class MisalignmentBox:
         return np.all((p >= self.lower - slack) & (p <= self.upper + slack), axis=1)
 
 
-def sobol_points(box: MisalignmentBox, n: int = SAMPLES, seed: int = SEED) -> np.ndarray:
-    """n points of the box (n, 3) from a scrambled Sobol sequence with this seed: the same
-    points on every run and machine. A count that is not a power of two is allowed (scipy
+def sobol_points(box, n: int = SAMPLES, seed: int = SEED) -> np.ndarray:
+    """n points of the box (n, 3), or of any set with its interface (an uncertainty set: n,
+    its dims), from a scrambled Sobol sequence with this seed: the same points on every run
+    and machine. A count that is not a power of two is allowed (scipy
     warns that the sequence's balance then suffers; the warning is silenced here)."""
     from scipy.stats import qmc
 
     if n < 1:
         raise InputError(f"samples: must be at least 1, got {n}")
-    sampler = qmc.Sobol(d=3, scramble=True, seed=seed)
+    sampler = qmc.Sobol(d=len(box.lower), scramble=True, seed=seed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         unit = sampler.random(n)

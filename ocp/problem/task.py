@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +11,7 @@ import numpy as np
 
 from models.contact import ContactLaw, LoadLimits
 from models.errors import InputError
-from models.parameters import check_keys, number, read_yaml
+from models.parameters import Uncertain, check_keys, number, read_yaml
 
 DEFAULT_TASK = Path(__file__).with_name("default_task.yaml")
 LOAD_MODES = ("contact", "lateral")
@@ -22,6 +22,60 @@ MAX_INSERTION_DEPTH_M = 1.0
 # k_c, N/m: steel parts with a compliant gripper lie in 1e6-1e8; outside this range the
 # exact simulation's steps shrink or grow past use (and N/mm for N/m is a factor 1e3)
 STIFFNESS_RANGE = (1.0e3, 1.0e10)
+# The numbers of the parts and their contact that may be uncertain: written
+# `{value: v, range: [lo, hi], source: ...}` instead of a number. The misalignment is a range
+# already (the box ±d, ±dθ); the allowable loads are requirements; the rest is the cell's
+# layout, known.
+UNCERTAIN = ("chamfer_deg", "peg_width_m", "loads.mu", "contact.stiffness_N_m",
+             "contact.damping_s_m", "hole.clearance_m")
+
+
+def is_range(entry: Any) -> bool:
+    """A field written as {value, range, source}."""
+    return isinstance(entry, dict) and "value" in entry and "range" in entry
+
+
+def range_entry(entry: Any, field: str) -> tuple[float, float, float, str]:
+    """(value, lo, hi, source) of a {value, range: [lo, hi], source} entry, checked:
+    lo ≤ value ≤ hi, a source given. One-line InputErrors naming the field."""
+    check_keys(entry, {"value", "range", "source"}, set(), field)
+    value = number(entry["value"], f"{field}.value")
+    span = entry["range"]
+    if not isinstance(span, (list, tuple)) or len(span) != 2:
+        raise InputError(f"{field}.range: expected [lo, hi], got {span!r}")
+    lo, hi = (number(v, f"{field}.range") for v in span)
+    if not lo <= value <= hi:
+        raise InputError(f"{field}.range: [{lo:g}, {hi:g}] must hold the value {value:g} "
+                         f"(lo <= value <= hi)")
+    source = entry["source"]
+    if not isinstance(source, str) or not source.strip():
+        raise InputError(f"{field}.source: expected a text saying where the range comes from "
+                         "(or 'assumed')")
+    return value, lo, hi, source
+
+
+def split_ranges(raw: dict) -> tuple[dict, list[Uncertain]]:
+    """The task mapping with every range entry replaced by its value, and the ranges (those
+    whose ends differ). A range on a field that may not carry one is refused."""
+    values = copy.deepcopy(raw)
+    found: list[Uncertain] = []
+
+    def walk(node: dict, prefix: str) -> None:
+        for key, entry in node.items():
+            field = f"{prefix}{key}"
+            if is_range(entry):
+                if field not in UNCERTAIN:
+                    raise InputError(f"task.{field}: may not carry a range (uncertain fields: "
+                                     f"{', '.join(UNCERTAIN)})")
+                value, lo, hi, source = range_entry(entry, f"task.{field}")
+                node[key] = value
+                if hi > lo:
+                    found.append(Uncertain(field, value, lo, hi, source))
+            elif isinstance(entry, dict) and key != "cases":
+                walk(entry, f"{field}.")
+
+    walk(values, "")
+    return values, found
 
 
 @dataclass(frozen=True)
@@ -70,6 +124,7 @@ class Task:
     rigid_clearance: bool      # the rigid plan (Eq. 4) counts the clearance too
     workspace: Workspace       # where the fixture may go (studies.placement)
     raw: dict               # every input as used, defaults filled in (for summary.yaml)
+    ranges: tuple[Uncertain, ...] = ()   # the uncertain numbers, each with its range
 
     @property
     def tan_alpha(self) -> float:
@@ -94,8 +149,8 @@ def _merge(base: dict, override: dict, where: str) -> dict:
     for key, value in override.items():
         if key not in base:
             raise InputError(f"{where}{key}: unknown field (expected one of {', '.join(base)})")
-        if key == "cases":  # a user's table replaces the default one
-            out[key] = value
+        if key == "cases" or is_range(base[key]) or is_range(value):
+            out[key] = value    # a user's table, or a range entry, replaces the default's
         elif isinstance(base[key], dict):
             if not isinstance(value, dict):
                 raise InputError(f"{where}{key}: expected a mapping, got {value!r}")
@@ -124,7 +179,41 @@ def load_task(path: str | Path | None = None, **overrides: Any) -> Task:
 
 
 def parse_task(raw: dict) -> Task:
-    """Check a complete task mapping; every problem is a one-line InputError."""
+    """Check a complete task mapping (its ranges too: each end must make a task as physical
+    as the nominal one); every problem is a one-line InputError."""
+    values, ranges = split_ranges(raw)
+    task = _parse_values(values, raw)
+    for u in ranges:
+        for end, v in (("low", u.lo), ("high", u.hi)):
+            try:
+                _parse_values(_with(values, u.field, v), raw)
+            except InputError as exc:
+                raise InputError(f"task.{u.field}.range: at its {end} end {v:g}: {exc}") from None
+    return replace(task, ranges=tuple(ranges))
+
+
+def _with(values: dict, field: str, value: float) -> dict:
+    """A copy of the task's values with one dotted field set."""
+    out = copy.deepcopy(values)
+    *path, last = field.split(".")
+    node = out
+    for part in path:
+        node = node[part]
+    node[last] = value
+    return out
+
+
+def task_at(task: Task, values: dict[str, float]) -> Task:
+    """The task with some uncertain fields at other values (dotted names as in UNCERTAIN),
+    the rest nominal; its ranges dropped. Unchecked beyond the parse (the range's ends were)."""
+    raw = split_ranges(task.raw)[0]
+    for field, value in values.items():
+        raw = _with(raw, field, float(value))
+    return _parse_values(raw, task.raw)
+
+
+def _parse_values(raw: dict, original: dict) -> Task:
+    """`parse_task` of a mapping of plain values; `original` is kept as the task's raw."""
     check_keys(raw, {"chamfer_deg", "peg_width_m", "misalignment", "loads", "cases", "signs",
                      "z_axis_limits", "contact", "approach", "hole", "workspace"}, set(),
                "task")
@@ -210,7 +299,7 @@ def parse_task(raw: dict) -> Task:
                 approach_height=approach_height, clearance=clearance,
                 insertion_depth=insertion_depth, rigid_clearance=hole["rigid_clearance"],
                 workspace=_parse_workspace(raw["workspace"]),
-                raw=copy.deepcopy(raw))
+                raw=copy.deepcopy(original))
 
 
 def _parse_workspace(raw: Any) -> Workspace:
