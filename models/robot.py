@@ -27,6 +27,7 @@ _LINKS = {
     "I1": "inertia", "I2": "inertia", "I3": "inertia",
 }
 _SI_UNIT = {"mass": "kg", "length": "m", "inertia": "kg m^2"}
+FIELD_OF = {"gripper_compliance": "lateral_compliance"}   # attribute -> its file name
 MAX_LENGTH_M = 10.0   # a link longer than this is a value in mm written with unit m (MODEL.md §9, 37)
 
 
@@ -56,8 +57,13 @@ class RobotParameters:
     ranges: tuple[Uncertain, ...] = ()    # the uncertain numbers (`robot_at`), SI
 
     def replace(self, **changes: float) -> RobotParameters:
-        """A copy with some parameters changed, checked like a file would be."""
+        """A copy with some parameters changed, checked like a file would be; a changed
+        parameter's range is dropped (it is now a value)."""
         data = {**asdict(self), **changes}
+        fields = {FIELD_OF.get(name, name) for name in changes}
+        data["ranges"] = tuple(u for u in self.ranges
+                               if u.field.split(".")[-1].split("[")[0] not in fields)
+        data["sources"] = self.sources
         robot = RobotParameters(**data)
         check_robot(robot)
         return robot
@@ -107,14 +113,6 @@ def load_robot(path: str | Path = DEFAULT_ROBOT) -> RobotParameters:
             if isinstance(entry, dict) and "range" in entry:
                 raise InputError(f"robot.{section}.{name}: may not carry a range (the cell's "
                                  "layout and the axis's limits are known)")
-    ranges = [u for name, kind in _LINKS.items()
-              for u in quantity_range(data["links"][name], kind, f"robot.links.{name}")]
-    ranges += [u for name, kind in (("k", "stiffness"), ("c", "damping"),
-                                    ("damping_ratio", "ratio")) if name in joints
-               for u in quantity_range(joints[name], kind, f"robot.joints.{name}", 3)]
-    if "lateral_compliance" in gripper:
-        ranges += quantity_range(gripper["lateral_compliance"], "compliance",
-                                 "robot.gripper.lateral_compliance")
     sources = [(f"links.{n}", data["links"][n]["source"]) for n in _LINKS]
     sources += [("joints.k", joints["k"]["source"]),
                 ("configuration.theta0", data["configuration"]["theta0"]["source"]),
@@ -127,9 +125,18 @@ def load_robot(path: str | Path = DEFAULT_ROBOT) -> RobotParameters:
         theta0=tuple(float(v) for v in theta0),
         v_max=v_max, a_max=a_max,
         gripper_compliance=float(compliance),
-        sources=tuple(sources), ranges=tuple(ranges),
+        sources=tuple(sources),
     )
-    check_robot(robot)
+    check_robot(robot)     # the nominal first: its error names the value, not a range
+    ranges = [u for name, kind in _LINKS.items()
+              for u in quantity_range(data["links"][name], kind, f"robot.links.{name}")]
+    ranges += [u for name, kind in (("k", "stiffness"), ("c", "damping"),
+                                    ("damping_ratio", "ratio")) if name in joints
+               for u in quantity_range(joints[name], kind, f"robot.joints.{name}", 3)]
+    if "lateral_compliance" in gripper:
+        ranges += quantity_range(gripper["lateral_compliance"], "compliance",
+                                 "robot.gripper.lateral_compliance")
+    robot = dataclasses.replace(robot, ranges=tuple(ranges))
     for u in ranges:      # each end as physical as the nominal robot
         for end, v in (("low", u.lo), ("high", u.hi)):
             try:

@@ -193,10 +193,12 @@ def raise_no_placement(rows: list[dict]) -> None:
                           + "; ".join(reasons[:3]))
 
 
-def contact_check(placements: list[Placement], settings: SweepSettings, client: Client
-                  ) -> list[dict]:
-    """The contact's verdict at some placements: today the rigid optimum's profile driven
-    through the compliant contact of every case (`validate_in_contact`, through the sweep's
-    --contact). One function, so that a contact-consistent optimiser can take its place."""
+def contact_check(placements: list[Placement], settings: SweepSettings, client: Client,
+                  robust: bool = False) -> list[dict]:
+    """The contact's verdict at some placements: the rigid optimum's profile driven through
+    the compliant contact of every case (`validate_in_contact`, through the sweep's
+    --contact); with `robust`, each place's recommended plan too, safe over the task's
+    uncertainty set (the sweep's --robust)."""
     return run_sweep([p.point() for p in placements], progress=False, client=client,
-                     settings=replace(settings, contact=True, verify=True), stretch=1)
+                     settings=replace(settings, contact=True, verify=True, robust=robust),
+                     stretch=1)

@@ -62,7 +62,7 @@ from models.robot import DEFAULT_ROBOT, RobotParameters, load_robot
 from models.scara import ScaraModel
 from ocp.fork_server import SWEEP_WORKER, main_module_not_reimported, start_fork_server
 from ocp.problem.cases import build_cases
-from ocp.problem.task import Task, load_task
+from ocp.problem.task import Task, is_range, load_task
 from ocp.rigid_plan.baseline import Baseline, plan_baseline
 from ocp.rigid_plan.min_time import MinTimePlanner, MinTimeResult, relaxation_applies
 from ocp.rigid_plan.verification import verify
@@ -190,7 +190,8 @@ def check_names(names: list[str], task_path: Path | None, robot_path: Path | Non
             target = raw
             for part in ALIASES.get(name, name).split("."):
                 target = target.get(part) if isinstance(target, dict) else None
-            known = target is not None and not isinstance(target, dict)
+            # a field with a range is a value too (the sweep sets it: its range is dropped)
+            known = target is not None and (not isinstance(target, dict) or is_range(target))
         if not known:
             raise InputError(f"--param {name}: unknown parameter (a task field such as "
                              "hole.clearance_m, robot.<field> or hole.x_m/y_m/phi_deg/elbow)")
@@ -208,12 +209,13 @@ class PointSolver:
     def __init__(self, task_path: Path | None = None, robot_path: Path | None = None,
                  N: int = 100, contact: bool = False, warm_start: bool = True,
                  relax: bool = True, verify: bool = True, full: bool = True,
-                 solve_limit_s: float | None = None):
+                 solve_limit_s: float | None = None, robust: bool = False):
         self.task_path, self.robot_path, self.N = task_path, robot_path, N
         # IPOPT's own wall-time limit: a solve past a point's limit stops by itself, and
         # returns the baseline (the abandoned point's thread ends, `timed_point`)
         self.options = None if solve_limit_s is None else {"ipopt.max_wall_time": solve_limit_s}
         self.contact, self.warm_start, self.relax = contact, warm_start, relax
+        self.robust = robust
         self.verify, self.full = verify, full
         self.planners: dict[tuple, MinTimePlanner] = {}
         self.multipliers: dict[tuple, np.ndarray] = {}
@@ -293,15 +295,18 @@ class PointSolver:
                 "fallback": result.fallback})
             if self.verify:
                 row["max_violation_m"] = verify(model, cases, result.profile).max_violation
-            if self.contact:
+            if self.contact or self.robust:
                 # here: a sweep without the contact check does not load it (nor scipy.optimize)
                 from ocp.contact_plan.insertion import InsertionTask
                 from ocp.contact_plan.validation import validate_in_contact
 
-                v = validate_in_contact(InsertionTask.of(model, p.task, cases), result.profile)
+                insertion = InsertionTask.of(model, p.task, cases)
+                v = validate_in_contact(insertion, result.profile)
                 row.update({"contact_verdict": v.verdict.status,
                             "contact_peak_ratio": float(v.peak_ratio.max()),
                             "contact_worst_case": cases[v.worst].name})
+                if self.robust:
+                    row.update(robust_row(insertion, p.task, model, b))
         except InputError as exc:
             row.update(status="bad_input", message=str(exc))
         except InfeasibleError as exc:
@@ -327,6 +332,22 @@ class PlannedPoint:
     built: bool           # a new NLP was built for it
     warm_started: bool
     lower: float          # the worst case alone's minimum time (0: not known), a lower bound
+
+
+def robust_row(insertion, task: Task, model: ScaraModel, b: Baseline) -> dict:
+    """The point's recommended plan, as the main command hands it out: the contact-consistent
+    optimum of its cases, made safe over its uncertainty set (the box × the ranges its task
+    and robot state) by the exchange where it overloads a point of it."""
+    from ocp.contact_plan.recommended import recommended_plan, robust_plan
+    from ocp.problem.uncertainty import UncertaintySet
+
+    plan = recommended_plan(insertion, b, reference=False)
+    space = UncertaintySet(task, model.robot)
+    handed, found, exchange = robust_plan(insertion, space, b, plan)
+    return {"recommended_cycle_s": float(handed.strategy.cycle_s),
+            "recommended_over": space.describe(),
+            "recommended_worst_ratio": None if found is None else float(found.worst_ratio),
+            "recommended_by_exchange": exchange is not None}
 
 
 def plain(row: dict) -> dict:
@@ -386,12 +407,13 @@ class SweepSettings:
     verify: bool = True          # re-simulate each point's profile by DOP853
     full: bool = True            # solve the full NLP where the relaxation does not certify
     point_timeout: float = POINT_TIMEOUT_S   # s per point; past it the point is `timeout`
+    robust: bool = False         # the recommended plan, safe over the point's uncertainty set
 
     @classmethod
     def of(cls, task_path: Path | None = None, robot_path: Path | None = None, N: int = 100,
            contact: bool = False, warm_start: bool = True, relax: bool = True,
            verify: bool = True, full: bool = True,
-           point_timeout: float = POINT_TIMEOUT_S) -> SweepSettings:
+           point_timeout: float = POINT_TIMEOUT_S, robust: bool = False) -> SweepSettings:
         def text(path: Path | None, what: str) -> str | None:
             if path is None:
                 return None
@@ -399,7 +421,7 @@ class SweepSettings:
                 raise InputError(f"--{what}: file {str(path)!r} does not exist")
             return Path(path).read_text()
         return cls(text(task_path, "task"), text(robot_path, "robot"), N, contact, warm_start,
-                   relax, verify, full, point_timeout)
+                   relax, verify, full, point_timeout, robust)
 
 
 _SOLVERS: dict[SweepSettings, PointSolver] = {}   # per worker process, reused across tasks
@@ -423,7 +445,7 @@ def worker_solver(settings: SweepSettings) -> PointSolver:
                 paths[-1].write_text(text)
         solver = PointSolver(paths[0], paths[1], settings.N, settings.contact,
                              settings.warm_start, settings.relax,
-                             solve_limit_s=settings.point_timeout)
+                             solve_limit_s=settings.point_timeout, robust=settings.robust)
         _SOLVERS[shared] = solver
     solver.verify, solver.full = settings.verify, settings.full
     return solver
@@ -623,7 +645,7 @@ def run_sweep(points: list[dict], task_path: Path | None = None, robot_path: Pat
               progress: bool = True, warm_start: bool = True, *, scheduler: str | None = None,
               client: Client | None = None, on_rows: Callable[[list[dict]], None] | None = None,
               stretch: int | None = None, settings: SweepSettings | None = None,
-              point_timeout: float = POINT_TIMEOUT_S) -> list[dict]:
+              point_timeout: float = POINT_TIMEOUT_S, robust: bool = False) -> list[dict]:
     """All points, in the given order in the result, solved on Dask: on `client`, else on
     the cluster at `scheduler`, else on a local cluster of `workers` processes kept for
     this process (`kept_local_client`). The serpentine walk is cut into stretches of
@@ -635,7 +657,7 @@ def run_sweep(points: list[dict], task_path: Path | None = None, robot_path: Pat
     if not points:
         return []
     settings = settings or SweepSettings.of(task_path, robot_path, N, contact, warm_start,
-                                            point_timeout=point_timeout)
+                                            point_timeout=point_timeout, robust=robust)
     if client is None and scheduler:
         with sweep_client(scheduler) as own:
             return _run(points, settings, own, progress, on_rows, stretch)

@@ -31,6 +31,8 @@ RESULTS = {"status": pa.string(), "message": pa.string(), "T_min_s": pa.float64(
            "max_violation_m": pa.float64(), "fallback": pa.bool_()}
 CONTACT = {"contact_verdict": pa.string(), "contact_peak_ratio": pa.float64(),
            "contact_worst_case": pa.string()}
+ROBUST = {"recommended_cycle_s": pa.float64(), "recommended_over": pa.string(),
+          "recommended_worst_ratio": pa.float64(), "recommended_by_exchange": pa.bool_()}
 TIMING = {"elapsed_s": pa.float64()}
 # a point whose worker was lost, or that ran out of time (resumed with a longer
 # --point-timeout, say), is solved again on resume; any other row is its answer
@@ -48,11 +50,12 @@ def value_type(values: list) -> pa.DataType:
     return pa.string()
 
 
-def sweep_schema(params: dict[str, list], contact: bool) -> pa.Schema:
+def sweep_schema(params: dict[str, list], contact: bool, robust: bool = False) -> pa.Schema:
     """The parameters' columns (typed by their values), then the results'."""
     fields = [pa.field(name, value_type(values)) for name, values in params.items()]
-    fields += [pa.field(n, t) for n, t in {**RESULTS, **(CONTACT if contact else {}),
-                                           **TIMING}.items()]
+    fields += [pa.field(n, t) for n, t in {**RESULTS,
+                                           **(CONTACT if contact or robust else {}),
+                                           **(ROBUST if robust else {}), **TIMING}.items()]
     return pa.schema(fields)
 
 
@@ -88,9 +91,9 @@ class SweepFiles:
     """The streamed tables of one sweep in `out` (see the module's docstring)."""
 
     def __init__(self, out: Path, params: dict[str, list], settings: dict, contact: bool,
-                 resume: bool):
+                 resume: bool, robust: bool = False):
         self.out, self.names = Path(out), list(params)
-        self.schema = sweep_schema(params, contact)
+        self.schema = sweep_schema(params, contact, robust)
         self.progress = self.out / PROGRESS
         self.about = description(params, settings)
         self.parts = 0

@@ -63,6 +63,10 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
                         help="refinements from the best grid points (default 2)")
     parser.add_argument("--evals", type=int, default=30,
                         help="evaluations per refinement (default 30)")
+    parser.add_argument("--robust", action="store_true",
+                        help="with --contact: at each place validated, the recommended plan "
+                             "too, safe over the uncertainty set (the box × the ranges the task "
+                             "and robot state), as the main command hands it out")
     parser.add_argument("--contact", action="store_true",
                         help="validate the rigid optimum under the compliant contact at the best few")
     parser.add_argument("--best", type=int, default=3, help="--contact: how many (default 3)")
@@ -90,7 +94,8 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
 
 def described(row: dict) -> dict:
     keys = ("T_opt_s", "T_min_s", "worst_case", "certified_by", "max_violation_m", "status",
-            "contact_verdict", "contact_peak_ratio", "contact_worst_case")
+            "contact_verdict", "contact_peak_ratio", "contact_worst_case",
+            "recommended_cycle_s", "recommended_over", "recommended_worst_ratio")
     place = Placement.of(row)
     return {"x_m": place.x_m, "y_m": place.y_m, "phi_deg": place.phi_deg, "elbow": place.elbow,
             **{k: row[k] for k in keys if row.get(k) is not None}}
@@ -168,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
             places = list(dict.fromkeys([Placement.of(result.best), *result.starts,
                                          Placement.of(result.paper)]))[:args.best + 1]
             say(f"contact validation at {len(places)} placements")
-            contact = contact_check(places, settings, client)
+            contact = contact_check(places, settings, client, robust=args.robust)
     elapsed = time.perf_counter() - start
     rows = [*result.grid_rows, *result.refine_rows, result.best, result.paper,
             *[{**r, "stage": "contact"} for r in contact]]

@@ -82,6 +82,10 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("-N", type=int, default=100, help="collocation intervals (default 100)")
     parser.add_argument("--contact", action="store_true",
                         help="also validate each optimum under the compliant contact")
+    parser.add_argument("--robust", action="store_true",
+                        help="also each point's recommended plan, as the main command hands it "
+                             "out: safe over the point's uncertainty set (the box × the ranges "
+                             "its task and robot state); a minute or two a point")
     parser.add_argument("--workers", type=int, default=None,
                         help="local cluster: worker processes (default: one per core)")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -146,9 +150,11 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     out = args.resume if args.resume is not None else args.out
     names = list(args.params)
-    settings = {"N": args.N, "contact": args.contact, "warm_start": not args.cold,
+    settings = {"N": args.N, "contact": args.contact, "robust": args.robust,
+                "warm_start": not args.cold,
                 "task": text_digest(args.task), "robot": text_digest(args.robot)}
-    files = SweepFiles(out, args.params, settings, args.contact, resume=args.resume is not None)
+    files = SweepFiles(out, args.params, settings, args.contact, resume=args.resume is not None,
+                       robust=args.robust)
     done = files.done() if args.resume is not None else {}
     # the points left, in the whole grid's walk order (a subset is not a grid to walk)
     todo = [points[i] for i in walk_order(points) if point_key(points[i], names) not in done]
@@ -159,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         new = run_sweep(todo, args.task, args.robot, args.N, args.contact,
                         progress=not args.quiet, warm_start=not args.cold, client=client,
                         on_rows=files.append, stretch=args.stretch,
-                        point_timeout=args.point_timeout)
+                        point_timeout=args.point_timeout, robust=args.robust)
     found = {**done, **{point_key(r, names): r for r in new}}
     rows = [found[point_key(p, names)] for p in points]
     with staged_output(out) as staged:

@@ -97,8 +97,8 @@ CATALOGUE = {
     # sizes beyond a stated limit, refused with the limit named
     "min_time -N 1e8": ("min_time", ["-N", "100000000"], None, 2, ["-N", "100000000", "1000]"]),
     "min_time -N 2": ("min_time", ["-N", "2"], None, 2, ["-N", "got 2", "[5,"]),
-    "min_time --robust --cases-only": ("min_time", ["--robust", "--cases-only"], None, 2,
-                                       ["--robust", "--cases-only"]),
+    "min_time --nominal --cases-only": ("min_time", ["--nominal", "--cases-only"], None, 2,
+                                        ["--nominal", "--cases-only"]),
     "min_time --dt-us 0.001": ("min_time", ["--dt-us", "0.001"], None, 2,
                                ["--dt-us", "0.001", "[1, 1000]"]),
     "cycle --dt-us 1e9": ("cycle", ["--dt-us", "1e9"], None, 2, ["--dt-us", "1e+09", "1000]"]),
@@ -204,6 +204,32 @@ CATALOGUE = {
     "task no misalignment": ("min_time", [], task({"misalignment": {"d_m": 0.0,
                                                                       "dtheta_rad": 0.0}}), 2,
                              ["task.misalignment", "both 0"]),
+    # ranges of uncertain numbers
+    "task range lo above hi": ("cases", [], task({"hole": {"clearance_m": {
+        "value": 1e-5, "range": [2e-5, 5e-6], "source": "x"}}}), 2,
+        ["task.hole.clearance_m.range", "[2e-05, 5e-06]", "must hold the value 1e-05"]),
+    "task range without the value": ("cases", [], task({"contact": {"stiffness_N_m": {
+        "value": 1e7, "range": [2e7, 3e7], "source": "x"}}}), 2,
+        ["task.contact.stiffness_N_m.range", "must hold the value 1e+07"]),
+    "task range end unphysical": ("cases", [], task({"hole": {"clearance_m": {
+        "value": 1e-5, "range": [-1e-6, 2e-5], "source": "x"}}}), 2,
+        ["task.hole.clearance_m.range", "low end -1e-06", "must not be negative"]),
+    "task range without source": ("cases", [], task({"contact": {"damping_s_m": {
+        "value": 0.2, "range": [0.1, 0.5], "source": ""}}}), 2,
+        ["task.contact.damping_s_m.source"]),
+    "task range on a requirement": ("cases", [], task({"loads": {"normal_max_N": {
+        "value": 35.0, "range": [30.0, 40.0], "source": "x"}}}), 2,
+        ["task.loads.normal_max_N", "may not carry a range"]),
+    "robot range on theta0": ("cases", [], robot(lambda d: d["configuration"]["theta0"].update(
+        range=[[44.0, 116.0, -8.0], [46.0, 117.0, -7.0]])), 2,
+        ["robot.configuration.theta0", "may not carry a range"]),
+    "robot range outside the value": ("cases", [], robot(
+        lambda d: d["links"]["I2"].update(range=[0.07, 0.1])), 2,
+        ["robot.links.I2.range", "[0.07, 0.1]", "must hold the value 0.06"]),
+    "robot range end unphysical": ("cases", [], robot(
+        lambda d: d["joints"]["k"].update(range=[[-1.0, 6000.0, 3000.0],
+                                                  [40000.0, 10000.0, 5000.0]])), 2,
+        ["robot.joints.k[0].range", "low end -1", "must be positive"]),
     "task rho 1.5": ("cycle", [], task({"misalignment": {"rho": 1.5}}), 2,
                      ["task.misalignment.rho", "1.5"]),
     "experiment --case q": ("experiment", ["--case", "q"], None, 2, ["--case", "'q'"]),

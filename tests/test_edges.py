@@ -184,14 +184,16 @@ def test_a_task_of_one_case_plans_the_box_corner_with_it(tmp_path):
     """One case (dx only) in the default box ±50 µm ±50 µm ±0.2 mrad: a plan for it alone
     would speed up while the box's deepest point (its corner) is still on the chamfer, so the
     corner is planned beside it as a case (not refused); the plan handed out is verified on
-    both, and its box search finds every sample within the allowable."""
+    both (and on the scenarios the exchange adds), and its box search finds every sample
+    within the allowable. At the nominal values, to keep it short."""
     path = tmp_path / "task.yaml"
     path.write_text(yaml.safe_dump({"cases": {"a": {"label": "dx only", "dx": 1, "dy": 0,
                                                     "dtheta": 0}}}))
     out = tmp_path / "out"
-    assert run(studies.min_time.main, ["--task", str(path), *QUICK, "--out", str(out)]) == 0
+    assert run(studies.min_time.main, ["--task", str(path), "--nominal", *QUICK,
+                                       "--out", str(out)]) == 0
     plan = summary_of(out)["recommended"]
-    assert set(plan["ratio_per_case"]) == {"a", "corner"}
+    assert {"a", "corner"} <= set(plan["ratio_per_case"])
     assert plan["verdict"] == "safe" and max(plan["ratio_per_case"].values()) <= 1.0
     assert plan["robustness"]["worst"]["ratio"] <= 1.0
 

@@ -1,8 +1,10 @@
 """The plan the default main command hands out, judged a second time: its recommended.csv as
-a controller reads it, every case of the task through a fresh exact simulation by another
-integrator (BDF at 1e-11, where the product's is Adams at 1e-9), over four settle horizons.
-The verdict must be safe and the numbers the summary's; the simulated loads after the
-insertion must stay under the energy bound however long the simulation looks."""
+a controller reads it, every case and scenario it was planned over (the task's cases and the
+points of the uncertainty set its exchange added, each rebuilt from the summary's values)
+through a fresh exact simulation by another integrator (BDF at 1e-11, where the product's is
+Adams at 1e-9), over four settle horizons. The verdict must be safe and the numbers the
+summary's; the simulated loads after the insertion must stay under the energy bound however
+long the simulation looks."""
 
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ from models.scara import ScaraModel
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.problem.cases import build_cases
 from ocp.problem.task import load_task
+from ocp.problem.uncertainty import UncertaintySet
 from studies._cli import run
 
 HORIZONS = 4
@@ -37,14 +40,21 @@ def contact_part(path, approach_s: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_the_default_hand_out_is_safe_by_a_second_judgement(handed_out):
-    """Every case of the default task, BDF at 1e-11 on a fresh task, the settle horizon four
-    times the rule's: safe, each case's ratio the summary's to 1e-4, and every simulated load
-    after the insertion under its energy bound."""
+    """Every case and scenario of the default plan, BDF at 1e-11 on a fresh task, the settle
+    horizon four times the rule's: safe, each one's ratio the summary's to 1e-4, and every
+    simulated load after the insertion under its energy bound."""
     out, summary = handed_out
     plan = summary["recommended"]
     task = load_task()
     model = ScaraModel(load_robot(DEFAULT_ROBOT))
-    base = InsertionTask.of(model, task, build_cases(task))
+    space = UncertaintySet(task, model.robot)
+    points = plan["exchange"]["scenarios"]
+    assert plan["exchange"]["dimensions"][3:] == space.fields
+    cases = build_cases(task)
+    cases += [space.scenario(np.array(p), name) for name, p in points.items()
+              if name not in {c.name for c in cases}]
+    assert sorted(c.name for c in cases) == sorted(plan["ratio_per_case"])
+    base = InsertionTask.of(model, task, cases)
     fresh = InsertionTask(base.model, base.cases, base.law, base.limits, base.height,
                           base.insertion_depth, base.v_max, base.a_max, base.workers,
                           reltol=1e-11, method="bdf")

@@ -251,6 +251,7 @@ def test_infeasible_message_gives_true_reason(tmp_path, capsys, model):
 def test_gripper_compliance_units(tmp_path, robot_data):
     d = copy.deepcopy(robot_data)
     d["gripper"]["lateral_compliance"].update(value=0.8, unit="um/N")
+    d["gripper"]["lateral_compliance"].pop("range", None)   # the default's range is in m/N
     assert load_robot(write_yaml(tmp_path / "r.yaml", d)).gripper_compliance == pytest.approx(8e-7)
     del d["gripper"]                       # optional: a rigid gripper
     assert load_robot(write_yaml(tmp_path / "r2.yaml", d)).gripper_compliance == 0.0

@@ -5,7 +5,8 @@
 
 A module may import from its own layer and from those below it, never from one above; a
 command imports no other command; and no two modules import each other, directly or round a
-longer circle. The imports are read with `ast` from the source, inside functions too.
+longer circle. The imports are read with `ast` from the source, inside functions too; those
+under `if TYPE_CHECKING:` are left out (they name a type for an annotation and never run).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 from conftest import ROOT
 
 PACKAGES = ("models", "ocp", "studies")
+TYPE_ONLY = {"TYPE_CHECKING", "typing.TYPE_CHECKING"}
 
 
 def layer(module: str) -> tuple[int, str]:
@@ -46,7 +48,11 @@ def imports(path: Path, name: str, known: dict[str, Path]) -> set[str]:
     `from package import module` the module, not the package."""
     package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
     found = set()
-    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+    tree = ast.parse(path.read_text(), filename=str(path))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and ast.unparse(node.test) in TYPE_ONLY:
+            node.body = []
+    for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             found |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom):

@@ -242,7 +242,7 @@ def test_cli_writes_the_spec_files(tmp_path):
     # the compliant-contact validation of every profile: constant speed breaks the rigid
     # compatibility at first contact, so under contact it overloads case a
     cv = s["contact_validation"]
-    assert cv["stiffness_N_m"] == s["task"]["contact"]["stiffness_N_m"]
+    assert cv["stiffness_N_m"] == s["task"]["contact"]["stiffness_N_m"]["value"]   # nominal
     for name in ("min_curve", "constant_speed", "optimal"):
         assert set(cv[name]["cases"]) == set(s["cases"])
         for per_case in cv[name]["cases"].values():
@@ -390,10 +390,10 @@ def test_optimum_with_a_compliant_gripper_is_verified(robot):
 
 
 def test_cli_hands_out_the_recommended_plan(tmp_path):
-    """The main command's recommended plan (case h alone, the box's corner, to keep it short:
-    planned on it alone the optimum overloads the rest of the box, so the command slows it),
-    resampled at a 2 kHz servo rate and safe over the misalignment box (searched, and
-    slowed if the search finds it over): recommended.csv runs from rest at
+    """The main command's recommended plan (case h alone, the box's corner, at the nominal
+    values to keep it short: planned on it alone the optimum overloads the rest of the box, so
+    the exchange adds the box's worst points as scenarios), resampled at a 2 kHz servo rate
+    and safe over the misalignment box (searched): recommended.csv runs from rest at
     the approach height (z = −height) to rest at the final depth, its speed and acceleration
     within the z axis's limits, its chords' slopes as ż; the summary's verdict is the rule's on
     those very samples; the last line printed is the plan's instruction."""
@@ -403,12 +403,12 @@ def test_cli_hands_out_the_recommended_plan(tmp_path):
     task_file.write_text(yaml.safe_dump({"cases": {
         "h": {"label": "the box's corner", "dx": 1, "dy": 1, "dtheta": 1}}}))
     out = tmp_path / "mt"
-    p = run_cli("--task", str(task_file), "-N", "40", "--servo-hz", "2000", "--no-figures",
-                "--out", str(out))
+    p = run_cli("--task", str(task_file), "--nominal", "-N", "40", "--servo-hz", "2000",
+                "--no-figures", "--out", str(out))
     assert p.returncode == 0, p.stderr
     last, before = p.stdout.strip().splitlines()[-1], p.stdout.strip().splitlines()[-2]
     assert last.startswith("recommended: program recommended.csv")
-    assert "in the task's 1 case (verified)" in last
+    assert "cases and scenarios it was planned over (verified)" in last
     assert last.endswith("climbs: searched, not proven)")
     s = yaml.safe_load((out / "summary.yaml").read_text())["recommended"]
     # the box searched against the very plan handed out: its line says what its summary holds
@@ -425,8 +425,10 @@ def test_cli_hands_out_the_recommended_plan(tmp_path):
     assert len(sampled) == 256
     assert max(float(r["ratio"]) for r in sampled) == pytest.approx(
         box["ratio_quantiles"]["max"], rel=1e-8)
-    chosen = [step for step in s["robust_steps"] if step.get("handed_out")]
-    assert len(chosen) == 1 and chosen[0]["cycle_s"] == pytest.approx(s["cycle_s"], rel=1e-12)
+    exchange = s["exchange"]          # the last round the search found safe is handed out
+    assert exchange["converged"] and exchange["cycle_s"] == pytest.approx(s["cycle_s"], rel=1e-12)
+    assert any(r["exceed"] == 0 and r["cycle_s"] == exchange["cycle_s"]
+               for r in exchange["rounds"])
     assert s["verdict"] == "safe" and s["worst_ratio"] <= 1.0 and s["servo_hz"] == 2000
     with (out / "recommended.csv").open() as fh:
         rows = np.array([[float(v) for v in r] for r in list(csv.reader(fh))[1:]])

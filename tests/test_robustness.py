@@ -13,7 +13,6 @@ import pytest
 
 from models.contact_stepper import CASE_MEMO, ContactStepper, row_names
 from ocp.contact_plan.insertion import InsertionTask
-from ocp.contact_plan.recommended import Recommendation, robust_plan, slowed, whole_motion
 from ocp.contact_plan.robustness import (
     BOUND_PRECISION,
     ContactChecker,
@@ -21,11 +20,10 @@ from ocp.contact_plan.robustness import (
     Peaks,
     climb,
     climbs_together,
-    exact_check,
     robust_strategy,
     search_contact,
 )
-from ocp.contact_plan.strategies import constant_speed_strategy, largest_safe_speed
+from ocp.contact_plan.strategies import constant_speed_strategy, largest_safe_speed, slowed
 from ocp.problem.cases import build_cases, case_for
 from ocp.problem.misalignments import (
     SEED,
@@ -36,6 +34,7 @@ from ocp.problem.misalignments import (
     sobol_points,
 )
 from ocp.problem.task import load_task
+from ocp.problem.uncertainty import UncertaintySet
 from ocp.rigid_plan.baseline import plan_baseline
 from ocp.rigid_plan.profiles import crossing_check
 from ocp.rigid_plan.robustness import TOLERANCE, RigidChecker, robust_rigid_plan, search_rigid
@@ -54,6 +53,12 @@ def cases(task):
 @pytest.fixture(scope="module")
 def insertion(model, task, cases):
     return InsertionTask.of(model, task, cases)
+
+
+@pytest.fixture(scope="module")
+def space(task, model):
+    """The misalignment box alone (every other number nominal): the contact search's set."""
+    return UncertaintySet.nominal(task, model.robot)
 
 
 @pytest.fixture(scope="module")
@@ -116,13 +121,13 @@ def test_rigid_search_finds_the_worst_of_a_brute_force_grid(model, task, cases):
     assert box.contains(found.worst).all()
 
 
-def test_climbs_side_by_side_are_each_the_climb_alone(insertion, task, fast):
+def test_climbs_side_by_side_are_each_the_climb_alone(insertion, space, fast):
     """Three climbs whose points are judged in shared stacks (the stepper's cases and the
     bound's subproblems in the same calls, each bound warm-started from its own climb) walk
     the paths of the three climbed one after the other, to the bit (the bound is on, so its
     warm starts are compared too)."""
-    box = MisalignmentBox.of(task)
-    checker = ContactChecker(insertion, task, fast)
+    box = space
+    checker = ContactChecker(insertion, space, fast)
     starts = np.array([[40e-6, -45e-6, 0.15e-3], [-30e-6, 20e-6, -0.1e-3],
                        [50e-6, 50e-6, 0.2e-3]])
     alone = [climb(checker, box, s, 12) for s in starts]
@@ -140,11 +145,11 @@ class PlantedLandscape(ContactChecker):
 
     WORST, MIRROR = 1.30, 1.10
 
-    def __init__(self, insertion, task, fast, worst: np.ndarray):
-        super().__init__(insertion, task, fast, bounds=False)
+    def __init__(self, insertion, space, fast, worst: np.ndarray):
+        super().__init__(insertion, space, fast, bounds=False)
         self.worst_unit = np.asarray(worst, float)
         self.mirror_unit = np.array([worst[0], 1.0 - worst[1], 1.0 - worst[2]])
-        self.box = MisalignmentBox.of(task)
+        self.box = space
 
     def landscape(self, points: np.ndarray) -> np.ndarray:
         u = self.box.unit(points)
@@ -160,14 +165,14 @@ class PlantedLandscape(ContactChecker):
 
 
 @pytest.mark.parametrize("worst", [(0.80, 0.15, 0.30), (0.25, 0.70, 0.90)])
-def test_the_box_search_finds_a_planted_worst_point_not_its_mirror(insertion, task, fast,
+def test_the_box_search_finds_a_planted_worst_point_not_its_mirror(insertion, space, fast,
                                                                    worst):
     """A worst point planted in a mixed-sign orthant (dx > 0, dy < 0, dθz < 0; and dx < 0,
     dy > 0, dθz > 0), its mirror image across dy = 0 and dθz = 0 a lower bump elsewhere: the
     real search (256 samples, the lattice, three climbs) ends within 0.02 of the box's unit
     size of the planted point, at its height to 1e-3, not at the mirror."""
-    box = MisalignmentBox.of(task)
-    checker = PlantedLandscape(insertion, task, fast, np.array(worst))
+    box = space
+    checker = PlantedLandscape(insertion, space, fast, np.array(worst))
     found = search_contact(checker, box, exact=False)
     reached = box.unit(found.worst.points[0])
     assert np.linalg.norm(reached - checker.worst_unit) <= 0.02
@@ -176,13 +181,13 @@ def test_the_box_search_finds_a_planted_worst_point_not_its_mirror(insertion, ta
         box.scaled(checker.worst_unit)).tolist()
 
 
-def test_contact_search_finds_the_worst_of_a_brute_force_grid(insertion, task, fast):
+def test_contact_search_finds_the_worst_of_a_brute_force_grid(insertion, space, fast):
     """Through the stepper, the simulated peak (no bound: cheap): 16 samples, the box's
     lattice and two climbs reach the worst of a 5 × 5 × 3 grid of the box to 1 %, which lies
     off the lattice (dy = ±d/2) and above every sample."""
-    box = MisalignmentBox.of(task)
-    checker = ContactChecker(insertion, task, fast, bounds=False)
-    grid = checker.peaks(grid_points(box, 5, 5, 3)).ratio
+    box = space
+    checker = ContactChecker(insertion, space, fast, bounds=False)
+    grid = checker.peaks(grid_points(box.box, 5, 5, 3)).ratio
     found = search_contact(checker, box, samples=16, starts=2, evaluations=40, exact=False)
     assert found.samples.ratio.max() < 0.97 * grid.max()
     assert found.worst_ratio >= 0.99 * grid.max()
@@ -190,12 +195,13 @@ def test_contact_search_finds_the_worst_of_a_brute_force_grid(insertion, task, f
     assert box.contains(found.worst.points).all()
 
 
-def test_stacked_peaks_of_the_eight_cases_are_their_own(model, task, cases, insertion, fast):
+def test_stacked_peaks_of_the_eight_cases_are_their_own(model, task, cases, insertion, fast,
+                                                         space):
     """The eight cases as points of the box, stacked with 16 samples (two stacks, the last
     padded), give the peaks of the eight simulated alone; the bound is the rule's; and for
     case a and the deepest case the exact simulation (the per-case peaks the cycle study
     reports) agrees to three times the gap measured (peaks 0.1 %, bounds 0.04 %)."""
-    checker = ContactChecker(insertion, task, fast, chunk=16)
+    checker = ContactChecker(insertion, space, fast, chunk=16)
     points = np.vstack([[signed(c) for c in cases],
                         sobol_points(MisalignmentBox.of(task), 16)])
     stacked = checker.peaks(points)
@@ -258,7 +264,7 @@ def test_contact_exchange_ends_with_a_plan_the_exact_simulation_finds_safe(model
     """The largest safe constant speed for case b alone overloads case a's side of the box;
     the exchange adds the worst point and plans again (at most 2 plans); the final plan is
     slower and the exact simulation finds it safe at every point it added."""
-    box = MisalignmentBox.of(task)
+    box = UncertaintySet.nominal(task, model.robot)
 
     def constant(it, stepper):
         return largest_safe_speed(it, start=1e-3, rtol=5e-2, stepper=stepper)
@@ -302,8 +308,8 @@ def test_robustness_command_runs_the_rigid_part_beside_the_contact_part(model, t
                       "--exchange-rounds", "0", "--no-figures", "--quiet",
                       "--out", str(out)]) == 0
     summary = yaml.safe_load((out / "summary.yaml").read_text())
-    assert list(summary) == ["box", "rigid_claim", "rigid_exchange", "contact_search", "task",
-                             "wall_time_s"]
+    assert list(summary) == ["box", "over", "ranges", "rigid_claim", "rigid_exchange",
+                             "contact_search", "task", "wall_time_s"]
     here = yaml.safe_load(yaml.safe_dump(rigid_part(model, task, cases, 16, SEED, 1),
                                          sort_keys=False, allow_unicode=True))
     assert summary["rigid_claim"] == here["rigid_claim"]
@@ -318,14 +324,15 @@ def test_an_aligned_point_is_refused_as_a_case_and_passes_the_checks(model, task
         cases_at(task, np.zeros((1, 3)))
     b = plan_baseline(model, cases)
     assert RigidChecker(model, task, b.min_curve).violation(np.zeros(3))[0] == 0.0
-    assert ContactChecker(insertion, task, fast).ratio(np.zeros(3)) == 0.0
+    assert ContactChecker(insertion, UncertaintySet.nominal(task, model.robot), fast).ratio(
+        np.zeros(3)) == 0.0
 
 
-def test_exposed_points_are_the_worst_first_and_spaced(task):
+def test_exposed_points_are_the_worst_first_and_spaced(task, space):
     """`exceeding` keeps points over the allowable only, worst first, none closer than the
-    spacing to one kept before it (in the box's unit coordinates)."""
-    box = MisalignmentBox.of(task)
-    d, th = box.d, box.dtheta
+    spacing to one kept before it (in the set's unit coordinates)."""
+    box = space
+    d, th = task.d, task.dtheta
     points = np.array([[d, d, th], [0.99 * d, d, th], [-d, 0.0, 0.0], [0.0, -d, th],
                        [0.0, 0.0, -th]])
     ratio = np.array([1.3, 1.4, 1.2, 0.9, 1.1])
@@ -349,85 +356,13 @@ def test_slowed_strategy_is_the_same_path_later(insertion, fast):
     assert s.z[-1] == pytest.approx(fast.z[-1], rel=1e-12)
 
 
-def test_robust_plan_hands_out_a_plan_the_exact_simulation_finds_safe_where_the_first_failed(
-        model, task, cases):
-    """A speed safe for case f alone (as deep as the box's corner) is not safe over the box;
-    the robust hand-out slows it (or caps the paper's strategy lower) until the search finds
-    nothing over the allowable. The exact simulation then finds the first plan's worst point
-    safe under the plan handed out, which crosses the chamfer more slowly than the first."""
-    one = InsertionTask.of(model, task, [cases[5]])
-    first = largest_safe_speed(one, start=1e-3, rtol=5e-2,
-                               stepper=ContactStepper(model, [cases[5]], one.law, one.limits))
-    b = plan_baseline(model, [cases[5]])
-    t, z = whole_motion(one, first, 1e-4)
-    plan = Recommendation(first, one.verdict(first.t, first.z), None, first,
-                          first.contact_speed, t, z)
-    box = MisalignmentBox.of(task)
-    kw = {"samples": 8, "starts": 1, "evaluations": 12}
-    robust, found, taken = robust_plan(one, task, b, plan, box, **kw)
-    assert taken[0]["worst_ratio"] > 1.0 and len(taken) >= 2
-    assert found.safe and robust.verdict.safe and robust.box == found.summary()
-    assert robust.strategy.crossing_s > first.crossing_s   # slower through the chamfer
-    safe_ones = [s["cycle_s"] for s in taken[1:] if s["verdict"] == "safe"
-                 and s["worst_ratio"] <= 1.0]
-    assert robust.strategy.cycle_s == min(safe_ones)
-    assert [s["cycle_s"] for s in taken if s.get("handed_out")] == [robust.strategy.cycle_s]
-    first_worst = search_contact(ContactChecker(one, task, first), box, "first", exact=False,
-                                 **kw).worst.points[0]
-    assert exact_check(one, task, first_worst, robust.strategy).cases[0].status == "safe"
-
-
-def test_robust_plan_climbs_the_plan_only_where_that_could_change_the_hand_out(
-        model, task, cases, insertion, monkeypatch):
-    """The eight cases' optimum leaves two verified answers (170.14 and 171.49 ms); under the
-    faster one a sample of the box is already far over the allowable, so its climbs are
-    skipped once the other answer's first slower step is known to be faster: the plan
-    handed out and every step after the first are those of the search that climbs the
-    plan too (smaller searches than the command's)."""
-    import ocp.contact_plan.robustness as robustness
-    from ocp.contact_plan.recommended import recommended_plan
-
-    b = plan_baseline(model, cases)
-    plan = recommended_plan(insertion, b, reference=False)
-    assert len({round(r.strategy.cycle_s, 9) for r in plan.optimum.runs if r.safe}) >= 2
-    box = MisalignmentBox.of(task)
-    # searches smaller than the command's: the played-slower steps reach the box's
-    # allowable only after seven of them
-    kw = {"samples": 8, "starts": 1, "evaluations": 12, "steps": 12}
-    lazy, lazy_found, lazy_taken = robust_plan(insertion, task, b, plan, box, **kw)
-    assert lazy_taken[0].get("searched", "").startswith("samples only")
-    # the same, with the plan's search always finished first
-    monkeypatch.setattr(robustness.BoxSamples, "worst_ratio", property(lambda self: min(
-        1.0, float(self.stacked.ratio.max()))))
-    eager, eager_found, eager_taken = robust_plan(insertion, task, b, plan, box, **kw)
-    assert "searched" not in eager_taken[0]
-    assert eager_taken[0]["worst_ratio"] >= lazy_taken[0]["worst_ratio"] > 1.0
-    assert lazy.strategy.cycle_s == eager.strategy.cycle_s
-    np.testing.assert_array_equal(lazy.z, eager.z)
-    assert lazy_taken[1:] == eager_taken[1:]
-    assert lazy_found.summary() == eager_found.summary()
-
-
-def test_robust_plan_refuses_cases_shallower_than_the_box(model, task, cases, insertion,
-                                                          fast):
-    """A plan for case b alone speeds up once b is through, while deeper points of the box
-    are still on the chamfer: the robust hand-out asks for the box's deepest point as a
-    case instead of slowing a plan that cannot get there."""
-    from models.errors import InputError
-
-    one = InsertionTask.of(model, task, [cases[1]])
-    plan = Recommendation(fast, None, None, fast, fast.contact_speed, fast.t, fast.z)
-    with pytest.raises(InputError, match=r"--robust: .*box's deepest point"):
-        robust_plan(one, task, plan_baseline(model, [cases[1]]), plan, MisalignmentBox.of(task))
-
-
 def test_a_climb_is_the_same_whatever_ran_before_and_its_warm_bounds_match_cold_ones(
-        insertion, task, fast):
+        insertion, task, fast, space):
     """Within a climb each point's energy bound starts from the last point's: its value
     agrees with the bound solved from the rest to the box's precision, and the same climb
     run twice, with another climb between, gives the same numbers."""
-    checker = ContactChecker(insertion, task, fast)
-    box = MisalignmentBox.of(task)
+    checker = ContactChecker(insertion, space, fast)
+    box = space
     start = np.array([0.4 * task.d, -0.6 * task.d, 0.1 * task.dtheta])
     first = climb(checker, box, start, 12)
     climb(checker, box, -start, 12)
@@ -437,20 +372,3 @@ def test_a_climb_is_the_same_whatever_ran_before_and_its_warm_bounds_match_cold_
     assert checker.warm is None                    # outside a climb: no warm start
     cold = checker.ratio(first[0])
     assert abs(first[1] - cold) <= 2 * BOUND_PRECISION * cold
-
-
-def test_other_answers_are_the_distinct_verified_ones_fastest_first():
-    """The robust hand-out searches the optimiser's other verified answers: one per distinct
-    cycle (1e-6 relative), fastest first, not the plan's own, not an unverified one."""
-    from types import SimpleNamespace
-
-    from ocp.contact_plan.recommended import _other_answers
-
-    def run(cycle: float, safe: bool = True) -> SimpleNamespace:
-        return SimpleNamespace(strategy=SimpleNamespace(cycle_s=cycle), safe=safe)
-
-    runs = [run(0.17149), run(0.17014), run(0.17149 * (1 + 1e-9)), run(0.1702, safe=False),
-            run(0.1716), run(0.17014 * (1 + 5e-7))]
-    plan = SimpleNamespace(optimum=SimpleNamespace(strategy=runs[1].strategy, runs=runs))
-    assert [r.strategy.cycle_s for r in _other_answers(plan)] == [0.17149, 0.1716]
-    assert _other_answers(SimpleNamespace(optimum=None)) == []

@@ -72,6 +72,7 @@ class Recommendation:
     parts: dict = field(default_factory=dict)   # each part of the plan: built, or why not
     planned: Strategy | None = None  # the strategy before resampling (default: `strategy`)
     scenarios: bool = False          # planned over scenarios of the uncertainty set too
+    yardstick: tuple[str, float] | None = None   # what the saving compares with, and its cycle
 
     def __post_init__(self) -> None:
         if self.planned is None:
@@ -122,7 +123,12 @@ class Recommendation:
             where += (f", and at most {self.box['worst']['ratio']:.3f} over the uncertainty "
                       f"set ({self.box['samples']} samples and {len(self.box['climbs'])} "
                       f"climbs: searched, not proven)")
-        if self.saving is None:
+        if self.yardstick is not None:
+            what, cycle = self.yardstick
+            saving = 1.0 - s.cycle_s / cycle
+            saving = (f", {saving:.1%} below" if saving >= 0.0 else
+                      f", {-saving:.1%} above") + f" {what}"
+        elif self.saving is None:
             saving = ""
         else:
             saving = (f", {self.saving:.1%} below" if self.saving >= 0.0 else
@@ -320,9 +326,12 @@ def robust_plan(task: InsertionTask, space: UncertaintySet, baseline: Baseline |
     t, z = whole_motion(task, s, dt)
     basis = ("the contact-consistent optimum over scenarios of the uncertainty set (the "
              "exchange: " + robust.reason + ")")
+    paper_stick = robust.yardsticks.get("paper_made_safe", {})
+    yardstick = None if "cycle_s" not in paper_stick else (
+        "the paper's strategy made safe at the same points", paper_stick["cycle_s"])
     handed = Recommendation(s, verdict, robust.optimum, plan.paper_safe, plan.cap, t, z,
                             plan.servo_hz, basis, robust.search.summary(), plan.parts,
-                            planned=robust.strategy, scenarios=True)
+                            planned=robust.strategy, scenarios=True, yardstick=yardstick)
     return handed, robust.search, robust
 
 

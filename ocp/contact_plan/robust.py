@@ -71,7 +71,7 @@ from ocp.contact_plan.strategies import (
 )
 from ocp.problem.cases import Case
 from ocp.problem.misalignments import SAMPLES
-from ocp.problem.uncertainty import UncertaintySet
+from ocp.problem.uncertainty import UncertaintySet, shown
 from ocp.rigid_plan.baseline import SampledProfile
 
 ROUNDS = 5                    # plans of the exchange at most
@@ -221,6 +221,58 @@ def feasible_start(planning: InsertionTask, s: Strategy, margin: float = MARGIN,
     return ocp.strategy(np.r_[x[:-1], x[-1] * hi], f"{s.name} slowed {hi:.4g}x")
 
 
+def overloaded_at_rest(task: InsertionTask, space: UncertaintySet) -> str | None:
+    """Where parts of the set, at rest in the hole, already press a wall (or turn the peg)
+    with more than the allowable, so that no motion is safe over the set: which range's end
+    does it (each end alone, the other numbers nominal, or all the ends that raise it
+    together) and how far that range would have to shrink (bisected to 1e-3 of it); None
+    where no point of the set does."""
+    from scipy.optimize import brentq
+
+    if not space.numbers:
+        return None
+    rule = task.rule
+
+    def worst(values: np.ndarray) -> tuple[float, str]:
+        cases = [space.scenario(np.r_[space.point_of(c)[:3], values], c.name, c.label)
+                 for c in task.touching]
+        ratios = [rule.bound_problem(c).rest_ratio() for c in cases]
+        k = int(np.argmax(ratios))
+        return float(ratios[k]), cases[k].name
+
+    nominal = space.nominal_values
+    r, case = worst(nominal)
+    if r > 1.0:
+        return (f"even at the nominal values the parts at rest in the hole press a wall with "
+                f"{r:.3g} of the allowable (case {case})")
+    rising = nominal.copy()
+    for j, u in enumerate(space.numbers):
+        ends = []
+        for end in (u.lo, u.hi):
+            values = nominal.copy()
+            values[j] = end
+            ends.append(worst(values))
+        rising[j] = u.hi if ends[1][0] > ends[0][0] else u.lo
+        (r, case), end = max(zip(ends, (u.lo, u.hi)), key=lambda e: e[0][0])
+        if r > 1.0:
+            def excess(v: float, j: int = j) -> float:
+                values = nominal.copy()
+                values[j] = v
+                return worst(values)[0] - 1.0
+            edge = brentq(excess, u.nominal, end, xtol=1e-3 * abs(u.hi - u.lo))
+            unit, factor, name = shown(u)
+            return (f"at {name} {end * factor:.4g}{' ' + unit if unit else ''} the parts at "
+                    f"rest in the hole already press a wall with {r:.3g} of the allowable "
+                    f"(case {case}), at any speed: the range would have to stop at "
+                    f"{edge * factor:.4g}{' ' + unit if unit else ''}")
+    r, case = worst(rising)
+    if r > 1.0:
+        return (f"at the ends of the ranges that raise it together ({space.describe()}) the "
+                f"parts at rest in the hole already press a wall with {r:.3g} of the "
+                f"allowable (case {case}), at any speed: the ranges must shrink")
+    return None
+
+
 def robust_optimum(task: InsertionTask, space: UncertaintySet, nominal: Strategy,
                    say: Callable[[str], None] = lambda s: None, rounds: int = ROUNDS,
                    samples: int = SAMPLES) -> RobustPlan:
@@ -229,6 +281,9 @@ def robust_optimum(task: InsertionTask, space: UncertaintySet, nominal: Strategy
     plan is verified on the scenarios and on the task's cases."""
     began = time.perf_counter()
     evaluations = CLIMB_EVALUATIONS + 5 * len(space.numbers)
+    over = overloaded_at_rest(task, space)
+    if over is not None:
+        raise InfeasibleError(f"no plan is safe over the uncertainty set: {over}")
     # the nominal plan crosses the nominal chamfer ends: on at its last speed to the set's
     # deepest (a tighter fit ends its chamfer deeper), not on at the z axis's full speed
     deep = scenario_task(task, [*task.cases, space.deepest(task.cases)])

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models.contact import SIDES, ContactLaw, ContactResponse, LoadLimits
+from models.contact import SIDES, ContactLaw, ContactResponse, LoadLimits, law_parameters
 from models.peg_hole import MisalignedPeg
 from models.scara import ScaraModel, arm_of
 from models.wall_bound import WallBound, WallBoundProblem, bounds
@@ -116,14 +116,18 @@ class SafetyRule:
         # the slowest arm's: a case inserted by an arm of its own (an uncertain robot's)
         self.horizon = max([settle_horizon(model), *(settle_horizon(arm_of(c, model))
                                                      for c in cases)])
-        self._bounds: dict[str, WallBoundProblem] = {}
+        self._bounds: dict[tuple, WallBoundProblem] = {}
 
     def bound_problem(self, case: MisalignedPeg) -> WallBoundProblem:
-        if case.name not in self._bounds:
-            self._bounds[case.name] = WallBoundProblem(
+        """The case's energy-bound problem, built once per case and numbers (two cases of one
+        name at other values are two problems)."""
+        key = (case.name, law_parameters(case, self.law, self.model.robot.gripper_compliance)
+               .tobytes(), case.robot)
+        if key not in self._bounds:
+            self._bounds[key] = WallBoundProblem(
                 case, self.law, hand_compliance(arm_of(case, self.model)), self.limits,
                 self.model.robot.gripper_compliance)
-        return self._bounds[case.name]
+        return self._bounds[key]
 
     def allowed_energy(self, case: MisalignedPeg, ratio: float = 1.0) -> float:
         """The largest energy in the hole whose bound keeps every later load within `ratio`
