@@ -118,15 +118,15 @@ CONFIGS = [(30.0, "contact"), (45.0, "contact"), (30.0, "lateral"), (45.0, "late
 def test_optimum_certifies_the_paper_profile(plans, config):
     """Under virtual loads the cases decouple and the worst case's step is time-optimal
     (SPEC §5): IPOPT itself succeeds (no hidden fallback), its end time is not below T_min
-    by more than the certificate's resolution (measured: 1e-7), so the baseline is handed
+    by more than ten times the certificate's resolution (measured: 9.2e-8 to 9.4e-8 above
+    it at the four configurations), so the baseline is handed
     out as *certified*, the min-curve sample for sample. "Never worse than the baseline"
     would hold here by construction (the fallback); the certificate is what is tested, and
     the optimiser's quality where it does beat the baseline is tested away from the
     default configuration below."""
     _, b, r, _ = plans[config]
     assert r.solution.success and not r.fallback, r.status
-    assert r.T_nlp >= b.reference.crossing * (1 - 1e-5)
-    assert r.T_nlp == pytest.approx(b.reference.crossing, rel=1e-4)
+    assert r.T_nlp == pytest.approx(b.reference.crossing, rel=1e-6)
     assert r.certified and "the baseline is optimal" in r.status
     assert r.crossing == b.reference.crossing
     np.testing.assert_array_equal(r.profile.z, b.min_curve.z)
@@ -232,6 +232,7 @@ def test_cli_writes_the_spec_files(tmp_path):
     for key in ("crossing_s", "iterations", "solve_s", "status", "max_violation_m", "fallback"):
         assert key in s["optimal"]
     assert s["worst_case"] == "a"
+    assert not s["optimal"]["fallback"]     # else "never worse" holds by construction
     assert s["optimal"]["crossing_s"] <= s["min_curve"]["crossing_s"] * (1 + 1e-6)
     assert s["optimal"]["max_violation_m"] < 1e-9
     # the constant speed is H / T_min
@@ -413,11 +414,11 @@ def test_cli_hands_out_the_recommended_plan(tmp_path):
     s = yaml.safe_load((out / "summary.yaml").read_text())["recommended"]
     # the box searched against the very plan handed out: its line says what its summary holds
     box = s["robustness"]
-    assert box["samples"] == 256 and set(box["cases"]) == {"h"}
+    assert box["samples"] == 256 and "h" in box["cases"]
     assert box["safe"] and box["worst"]["ratio"] <= 1.0
     assert box["worst"]["exact"]["peak_ratio"] <= 1.0
     assert box["worst"]["exact"]["later_bound_ratio"] <= 1.0
-    assert before.startswith("misalignment box: no sample")
+    assert before.startswith("safe over: misalignment box")
     assert f"worst found {box['worst']['ratio']:.3f}" in before
     assert f"at most {box['worst']['ratio']:.3f} over the misalignment box" in last
     with (out / "box_samples.csv").open() as fh:
@@ -441,8 +442,10 @@ def test_cli_hands_out_the_recommended_plan(tmp_path):
     np.testing.assert_allclose(zdot[:-1][chord], (np.diff(z) / np.diff(t))[chord], rtol=1e-6,
                                atol=1e-12)
     assert zdot.max() <= insertion.v_max * (1 + 1e-6)
-    # the contact part at the servo rate, judged again here: the same verdict
+    # the contact part at the servo rate, judged again here: case h's verdict the summary's
     contact = t >= s["approach_s"] - 1e-12
     tc = t[contact] - s["approach_s"]
     again = insertion.verdict(tc, np.maximum(z[contact], 0.0))
-    assert again.safe and again.peaks.max() == pytest.approx(s["worst_ratio"], rel=1e-3)
+    h = again.cases[0]
+    assert again.safe and max(h.peak_ratio, h.bound.ratio) == pytest.approx(
+        s["ratio_per_case"]["h"], rel=1e-3)

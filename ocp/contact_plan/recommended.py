@@ -117,11 +117,13 @@ class Recommendation:
         where = (f"in the {n} cases and scenarios it was planned over (verified)"
                  if self.scenarios else f"in the task's {n} case{'' if n == 1 else 's'} "
                                         "(verified)")
+        searched = ("uncertainty set" if self.box is not None and self.box.get("ranges")
+                    else "misalignment box")
         if self.box is not None and self.box.get("fits_without_touching"):
-            where += ", and 0 over the uncertainty set (every point of it fits the hole)"
+            where += f", and 0 over the {searched} (every point of it fits the hole)"
         elif self.box is not None:
-            where += (f", and at most {self.box['worst']['ratio']:.3f} over the uncertainty "
-                      f"set ({self.box['samples']} samples and {len(self.box['climbs'])} "
+            where += (f", and at most {self.box['worst']['ratio']:.3f} over the {searched} "
+                      f"({self.box['samples']} samples and {len(self.box['climbs'])} "
                       f"climbs: searched, not proven)")
         if self.yardstick is not None:
             what, cycle = self.yardstick
@@ -294,6 +296,7 @@ def robust_plan(task: InsertionTask, space: UncertaintySet, baseline: Baseline |
         # the deepest point of the set fits the hole (h_c ≤ 0): so does every point, whose
         # chamfer end is no deeper
         box_fits = {"fits_without_touching": True, "over": space.describe(),
+                    "ranges": space.summary(),
                     "deepest_point": space.point_of(deepest).tolist(),
                     "deepest_chamfer_end_m": float(deepest.chamfer_end)}
         return replace(plan, box=box_fits), None, None
