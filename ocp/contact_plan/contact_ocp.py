@@ -58,9 +58,9 @@ COEFFICIENTS = 6     # of the B-spline φ: more make the path through the ringin
 STEPS = 500          # RK4 steps over the chamfer phase (54 µs at 27 ms; MODEL.md §18)
 EVERY = 1            # load rows at every step
 SMOOTH = 2e-8        # m: the contact's smoothing inside the optimiser (k_c ε/2 = 0.1 N)
-MARGIN = 0.01        # the optimiser plans within 1 − MARGIN of every allowable: about twice
-                     # the largest gap measured between its in-loop simulation and the exact one
-                     # (0.43 % of a peak, 0.11 % of a bound; MODEL.md §18)
+MARGIN = 0.01        # the optimiser plans within 1 − MARGIN of every allowable; its in-loop
+                     # simulation is within 0.58 % of the exact one where a case binds, 1.46 %
+                     # where it does not (MODEL.md §18): a rejected answer is re-solved wider
 SCREEN = 0.5         # a load row enters the NLP once it reaches this
 GROUP = 4            # cases per compiled call of the shooting function at most
 SAMPLES = 2001       # samples of the profile handed out (linear in between)

@@ -49,7 +49,7 @@ CHUNK = 32          # cases per stacked run of the stepper (compiled once, 2.5 s
 REFINE_STARTS = 3   # the worst samples the local search climbs from
 REFINE_EVALUATIONS = 60   # Nelder–Mead's budget per start
 BOUND_PRECISION = 1e-3    # the energy bound's bracket (`WallBound.bound`): an upper bound at
-                          # any precision; 1e-3 moves it by < 3e-4 of the allowable
+                          # any precision; 1e-3 raises it by up to 8.3e-4 of the allowable
 
 
 @dataclass
