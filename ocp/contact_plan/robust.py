@@ -23,10 +23,15 @@ what the search measures between them and the set, and relaxed once a plan is fo
 3. The set searched against it (`robustness.search_contact`: Sobol samples over every
    dimension, climbs from the worst, the worst point through the exact simulation): a light
    search (QUICK_SAMPLES, QUICK_CLIMBS), and where it finds nothing, the full one (SAMPLES,
-   REFINE_STARTS), which decides.
+   REFINE_STARTS), which decides. Beside it, each case at the worst vertex of the ranges a
+   local search over the vertices finds (`worst_vertices`: flips of one number at a time
+   from the case's binding corner, by the stepper, the exact rule where it finds it safe):
+   the samples seldom reach a vertex, and the ranges act together there (measured: a plan
+   the search found safe was 1.048 at the vertex of every stiffness high, I2 high, the
+   damping low and the fit tight, for case c).
 4. Over the allowable: up to ADD points within NEAR of it or over it, separated (the worst,
-   the climbs' ends: local maximisers, as local reduction adds them), become scenarios; the
-   margin widens by WIDEN of the excess found (the plans sat on their scenarios' bounds and
+   the climbs' ends: local maximisers, as local reduction adds them) and the vertices within
+   NEAR of it become scenarios; the margin widens by WIDEN of the excess the samples found (the plans sat on their scenarios' bounds and
    the search found the set's worst that far above: without it each round's plan found a
    new worst some 8 % over). Safe with room (more than SHRINK_SLACK): the margin relaxes by
    SHRINK of the room, SHRINKS times; a relaxed plan the search finds over the allowable
@@ -46,7 +51,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -90,6 +95,7 @@ STAGES = (4,)                 # the optimiser's families: the coarse one alone (
                               # took ten times the iterations over many scenarios, and its
                               # plans fitted the scenarios more and the set no better)
 SLOWER_STEPS = 3              # after ROUNDS: the last plan played slower this often at most
+VERTEX_PASSES = 4             # flips of one number a case's vertex search makes at most
 CLIMB_EVALUATIONS = 60        # Nelder–Mead's budget per climb, plus 5 per uncertain number
 
 
@@ -152,6 +158,45 @@ def binding_corners(task: InsertionTask, space: UncertaintySet, s: Strategy
             corners.append(space.scenario(q, f"{c.name}_corner", "the values that bind it"))
     common = np.array([u.hi if v > 0 else u.lo for u, v in zip(space.numbers, votes)])
     return corners, common
+
+
+def worst_vertices(task: InsertionTask, space: UncertaintySet, s: Strategy
+                   ) -> tuple[list[Case], np.ndarray]:
+    """Each of the task's cases at the vertex of the ranges where `s` loads it most, as far
+    as a local search over the vertices finds it: from the case's binding corner
+    (`binding_corners`, each number's end chosen alone), the flip of one number to its other
+    end that raises the stepper's ratio most, while one does, VERTEX_PASSES times at most.
+    The numbers act together (a heavier forearm turns a stiffer contact's load into a larger
+    one), so the corner chosen one number at a time can lie several flips from the worst
+    vertex. Returns the cases and their ratios."""
+    corners, _ = binding_corners(task, space, s)
+    if not corners:
+        return [], np.zeros(0)
+    checker = ContactChecker(task, space, s)
+    points = np.array([space.point_of(c) for c in corners])
+    ratio = checker.peaks(points).ratio
+    m = len(space.numbers)
+    lo = np.array([u.lo for u in space.numbers])
+    hi = np.array([u.hi for u in space.numbers])
+    for _ in range(VERTEX_PASSES):
+        live = np.flatnonzero(ratio > 0.0)          # a case that touches nothing stays
+        if not len(live):
+            break
+        trial = np.repeat(points[live], m, axis=0).reshape(len(live), m, -1)
+        for j in range(m):
+            values = trial[:, j, 3 + j]
+            trial[:, j, 3 + j] = np.where(values == hi[j], lo[j], hi[j])
+        r = checker.peaks(trial.reshape(len(live) * m, -1)).ratio.reshape(len(live), m)
+        best = r.argmax(axis=1)
+        gain = r[np.arange(len(live)), best] > ratio[live]
+        if not gain.any():
+            break
+        for i, b in zip(live[gain], best[gain]):
+            k = int(np.flatnonzero(live == i)[0])
+            points[i], ratio[i] = trial[k, b], r[k, b]
+    cases = [space.scenario(p, c.name.replace("_corner", "_vertex"), "the vertex that binds it")
+             for p, c in zip(points, corners)]
+    return cases, ratio
 
 
 def scenario_task(task: InsertionTask, scenarios: list[Case]) -> InsertionTask:
@@ -316,21 +361,30 @@ def robust_optimum(task: InsertionTask, space: UncertaintySet, nominal: Strategy
             "and climbs")
         last = search_contact(ContactChecker(planning, space, plan), space, plan.name,
                               QUICK_SAMPLES, starts=QUICK_CLIMBS, evaluations=evaluations)
-        if last.safe:
+        # the vertices of the ranges, where the samples seldom reach: each case's worst
+        vertices, vertex_ratio = worst_vertices(task, space, plan)
+        vertex_worst = float(vertex_ratio.max(initial=0.0))
+        if vertex_worst <= 1.0 and vertices:         # the exact rule has the last word
+            exact = scenario_task(task, vertices).verdict(plan.t, plan.z)
+            vertex_worst = max(vertex_worst, float(exact.peaks.max(initial=0.0)),
+                               max(c.bound.ratio for c in exact.cases))
+        if last.safe and vertex_worst <= 1.0:
             last = search_contact(ContactChecker(planning, space, plan), space, plan.name,
                                   samples, evaluations=evaluations)
-        worst = max(last.worst_ratio, last.exact_ratio or 0.0)
+        worst = max(last.worst_ratio, last.exact_ratio or 0.0, vertex_worst)
+        safe = last.safe and vertex_worst <= 1.0
         history.append({"round": k + 1, "scenarios": len(scenarios), "margin": margin,
                         "cycle_s": float(plan.cycle_s), "worst_ratio": last.worst_ratio,
                         "worst_exact_ratio": last.exact_ratio, "exceed": last.exceed,
                         "samples": int(len(last.samples.ratio)),
-                        "worst": last.worst.points[0].tolist(), "added": []})
+                        "worst": last.worst.points[0].tolist(),
+                        "worst_vertex_ratio": vertex_worst, "added": []})
         say(f"  round {k + 1}: cycle {plan.cycle_s * 1e3:.2f} ms; the worst point found "
             f"{worst:.3f} of its allowable, {last.exceed} of {len(last.samples.ratio)} "
-            "samples over")
-        if last.safe:
+            f"samples over; the cases' worst vertices at most {vertex_worst:.3f}")
+        if safe:
             if best is None or plan.cycle_s < best[0].cycle_s:
-                best = (plan, last, planning, margin)
+                best = (plan, last, planning, margin, vertices)
             slack = 1.0 - worst
             if shrunk == SHRINKS or slack <= SHRINK_SLACK or margin <= MARGIN:
                 break
@@ -344,15 +398,19 @@ def robust_optimum(task: InsertionTask, space: UncertaintySet, nominal: Strategy
         if not len(points):
             points = last.worst.points
         added = space.scenarios(points, f"u{k + 1}_", "the search's worst")
+        added += [replace(c, name=f"{c.name}_v{k + 1}") for c, r in zip(vertices, vertex_ratio)
+                  if r > 1.0 - NEAR]
         history[-1]["added"] = [c.name for c in added]
         scenarios = scenarios + added
         # the set's worst lies this far above the allowable while the plan sits 1 − margin
         # on its scenarios: the next plan sits further inside by half that (the restriction
         # of the right-hand side; the points added take the rest)
-        margin = min(margin + WIDEN * (worst - 1.0), MAX_MARGIN)
+        # (the vertices added are the worst of their neighbourhoods: no widening for them)
+        sampled = max(last.worst_ratio, last.exact_ratio or 0.0)
+        margin = min(margin + WIDEN * max(sampled - 1.0, 0.0), MAX_MARGIN)
     converged = best is not None
     if converged:
-        plan, last, planning, planned_margin = best
+        plan, last, planning, planned_margin, vertices = best
         reason = reason or "the search finds no point over the allowable"
     else:
         reason = reason or (f"the search still finds points over the allowable after "
@@ -362,11 +420,17 @@ def robust_optimum(task: InsertionTask, space: UncertaintySet, nominal: Strategy
         planned_margin = margin
         reason += "; the last plan played slower until the search finds none"
     # the rule on the task's own cases too (the scenarios hold them at other values)
-    verdict = scenario_task(task, [*task.cases, *scenarios]).verdict(plan.t, plan.z)
+    # and at each case's worst vertex of the ranges (the played-slower plan's found anew)
+    if not converged:
+        vertices, _ = worst_vertices(task, space, plan)
+    planned = {c.name for c in scenarios}
+    judged = [*task.cases, *scenarios, *(c for c in vertices if c.name not in planned)]
+    verdict = scenario_task(task, judged).verdict(plan.t, plan.z)
     if not verdict.safe:
         raise InfeasibleError(f"robust plan: the plan of the exchange is {verdict.status} on "
                               f"its cases: {verdict.reason}")
-    return RobustPlan(plan, verdict, last, scenarios, space, optimum, history, converged,
+    return RobustPlan(plan, verdict, last, judged[len(task.cases):], space, optimum, history,
+                      converged,
                       reason, time.perf_counter() - began, margin=planned_margin)
 
 
