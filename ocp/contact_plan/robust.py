@@ -31,11 +31,11 @@ what the search measures between them and the set, and relaxed once a plan is fo
    damping low and the fit tight, for case c).
 4. Over the allowable: up to ADD points within NEAR of it or over it, separated (the worst,
    the climbs' ends: local maximisers, as local reduction adds them) and the vertices within
-   NEAR of it become scenarios; the margin widens by WIDEN of the excess the samples found (the plans sat on their scenarios' bounds and
-   the search found the set's worst that far above: without it each round's plan found a
-   new worst some 8 % over). Safe with room (more than SHRINK_SLACK): the margin relaxes by
-   SHRINK of the room, SHRINKS times; a relaxed plan the search finds over the allowable
-   leaves the last safe one standing.
+   NEAR of it become scenarios; the margin widens by WIDEN of the excess the samples found
+   (the plans sat on their scenarios' bounds and the search found the set's worst that far
+   above: without it each round's plan found a new worst some 8 % over). Safe with room
+   (more than SHRINK_SLACK): the margin relaxes by SHRINK of the room, SHRINKS times; a
+   relaxed plan the search finds over the allowable leaves the last safe one standing.
 
 The plan handed out is the fastest the full search found safe. If none is after ROUNDS plans,
 the last plan is played slower (`strategies.slowed`) by the worst ratio found until the search
