@@ -11,6 +11,7 @@ import pytest
 import yaml
 from conftest import lift_up
 
+import ocp.contact_plan.robust as robust
 from models.contact_stepper import ContactStepper, row_names
 from models.errors import InfeasibleError
 from models.robot import DEFAULT_ROBOT, load_robot
@@ -151,6 +152,51 @@ def test_the_set_search_finds_a_planted_worst_combination(space, model):
     assert found.worst_ratio > PlantedOverTheSet.MIRROR + 0.1
     assert np.sign(found.worst.points[0][:3]).tolist() == np.sign(
         space.scaled(worst)[:3]).tolist()
+
+
+class PlantedVertices(ContactChecker):
+    """A checker whose ratio is planted over the ranges' unit cube (u = 0 at each low end):
+    linear in each number, raised by u0 and u1 alone and lowered by the two together, so
+    that each end chosen alone (u0 = u1 = 1) is not the worst vertex; nothing simulated."""
+
+    def _stack(self, cases, size, bounds, warm=None):
+        u = self.space.unit(np.array([self.space.point_of(c) for c in cases]))[:, 3:]
+        x = u - 0.5
+        ratio = (1.0 + 0.10 * x[:, 0] + 0.12 * x[:, 1] - 0.8 * x[:, 0] * x[:, 1]
+                 + 0.05 * x[:, 2:].sum(axis=1))
+        rows = np.zeros((len(cases), len(row_names(self.task.limits.mode))))
+        rows[:, 0] = ratio
+        return rows, np.zeros(len(cases)), np.zeros(len(cases))
+
+
+def test_each_case_is_found_at_its_worst_vertex_not_at_its_corner_of_ends_alone(
+        space, model, monkeypatch):
+    """On the planted ratio the corner of ends chosen one at a time (every number high)
+    gives 1.06; the worst vertex (u0 low, u1 high, the others high) 1.36, found for every
+    case by the flips, and no single flip from it raises the ratio (brute force over the 8
+    neighbours); the same as the maximum over all 256 vertices."""
+    monkeypatch.setattr(robust, "ContactChecker",
+                        lambda task, space, s: PlantedVertices(task, space, s, bounds=False))
+    task = space.task
+    insertion = InsertionTask.of(model, task, build_cases(task))
+    fast = constant_speed_strategy(insertion, 3e-3)
+    corners, _ = robust.binding_corners(insertion, space, fast)
+    vertices, ratio = robust.worst_vertices(insertion, space, fast)
+    checker = PlantedVertices(insertion, space, fast, bounds=False)
+    lo = np.array([u.lo for u in space.numbers])
+    hi = np.array([u.hi for u in space.numbers])
+    every = space.vertices()
+    for corner, vertex, r in zip(corners, vertices, ratio):
+        start = checker.peaks(space.point_of(corner)[None]).ratio[0]
+        point = space.point_of(vertex)
+        assert start == pytest.approx(1.0 + 0.05 + 0.06 - 0.2 + 0.15, abs=1e-12)
+        assert r == pytest.approx(1.0 - 0.05 + 0.06 + 0.2 + 0.15, abs=1e-12)
+        flips = np.repeat(point[None], len(lo), axis=0)
+        for j in range(len(lo)):
+            flips[j, 3 + j] = lo[j] if point[3 + j] == hi[j] else hi[j]
+        assert checker.peaks(flips).ratio.max() < r
+        grid = np.c_[np.repeat(point[None, :3], len(every), axis=0), every]
+        assert r == pytest.approx(checker.peaks(grid).ratio.max(), abs=1e-12)
 
 
 def test_a_range_no_motion_can_meet_is_named_with_how_far_it_must_shrink(model):
