@@ -33,8 +33,10 @@ from ocp.contact_plan.robust import (
     RobustPlan,
     binding_corners,
     robust_optimum,
+    safe_over_the_set,
     scenario_task,
     uncertainty_costs,
+    yardstick_strategy,
     yardsticks,
 )
 from ocp.contact_plan.robustness import (
@@ -318,7 +320,25 @@ def robust_plan(task: InsertionTask, space: UncertaintySet, baseline: Baseline |
     with Forked(yardsticks, task, robust, plan.planned, paper) as sticks:
         robust.costs = uncertainty_costs(task, space, robust, say, workers=1)
         robust.yardsticks = sticks.result()
-    s, verdict = robust.strategy, robust.verdict
+    s, verdict, search = robust.strategy, robust.verdict, robust.search
+    basis = ("the contact-consistent optimum over scenarios of the uncertainty set (the "
+             "exchange: " + robust.reason + ")")
+    # never worse than a yardstick: one faster and safe at the same points, searched and
+    # judged as the exchange's plan was, is handed out instead
+    for name, label in (("paper_made_safe", "the paper's strategy made safe over the set"),
+                        ("nominal_played_slower", "the nominal plan played slower")):
+        entry = robust.yardsticks.get(name, {})
+        if not entry.get("safe_at_the_points") or entry["cycle_s"] >= s.cycle_s:
+            continue
+        other = yardstick_strategy(task, robust, plan.planned, paper, name)
+        say(f"the yardstick {label} is faster ({other.cycle_s * 1e3:.2f} ms): the set "
+            "against it")
+        judged = safe_over_the_set(task, robust, other, samples)
+        if judged is not None:
+            s, (search, verdict) = other, judged
+            basis = (f"{label}: faster than the exchange's plan "
+                     f"({robust.strategy.cycle_s * 1e3:.2f} ms) and safe over the set")
+    planned = s
     if plan.servo_hz is not None:
         s = resample(task, s, plan.servo_hz)
         verdict = scenario_task(task, robust.scenarios).verdict(s.t, s.z)
@@ -327,15 +347,13 @@ def robust_plan(task: InsertionTask, space: UncertaintySet, baseline: Baseline |
                                   f"that rate is {verdict.status}: {verdict.reason}")
     dt = 1.0 / plan.servo_hz if plan.servo_hz else 1e-4
     t, z = whole_motion(task, s, dt)
-    basis = ("the contact-consistent optimum over scenarios of the uncertainty set (the "
-             "exchange: " + robust.reason + ")")
     paper_stick = robust.yardsticks.get("paper_made_safe", {})
     yardstick = None if "cycle_s" not in paper_stick else (
         "the paper's strategy made safe at the same points", paper_stick["cycle_s"])
     handed = Recommendation(s, verdict, robust.optimum, plan.paper_safe, plan.cap, t, z,
-                            plan.servo_hz, basis, robust.search.summary(), plan.parts,
-                            planned=robust.strategy, scenarios=True, yardstick=yardstick)
-    return handed, robust.search, robust
+                            plan.servo_hz, basis, search.summary(), plan.parts,
+                            planned=planned, scenarios=True, yardstick=yardstick)
+    return handed, search, robust
 
 
 def verdict_free_peak(task: InsertionTask, s: Strategy) -> float:

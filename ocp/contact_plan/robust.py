@@ -575,3 +575,32 @@ def yardsticks(task: InsertionTask, robust: RobustPlan, nominal: Strategy,
         except InfeasibleError as exc:
             out["paper_made_safe"] = {"failed": str(exc)}
     return out
+
+
+def yardstick_strategy(task: InsertionTask, robust: RobustPlan, nominal: Strategy,
+                       paper: tuple[SampledProfile, float] | None, name: str) -> Strategy:
+    """The plan behind one of `yardsticks`' entries ("nominal_played_slower",
+    "paper_made_safe"), rebuilt from its factor or cap."""
+    deep = scenario_task(task, [*task.cases, robust.space.deepest(task.cases)])
+    entry = robust.yardsticks[name]
+    if name == "nominal_played_slower":
+        return slowed(deep, nominal, entry["factor"])
+    profile, H = paper
+    return capped_speeds(deep, profile, H)(entry["cap_m_s"])
+
+
+def safe_over_the_set(task: InsertionTask, robust: RobustPlan, s: Strategy, samples: int
+                      ) -> tuple[ContactSearch, Verdict] | None:
+    """The judgement the exchange's plan passed, for another plan: the full search of the set
+    finds nothing over the allowable, and the exact rule finds it safe on the task's cases,
+    the exchange's scenarios and each case's worst vertex. The search and verdict, or None."""
+    space = robust.space
+    found = search_contact(ContactChecker(task, space, s), space, s.name, samples,
+                           evaluations=CLIMB_EVALUATIONS + 5 * len(space.numbers))
+    if not found.safe:
+        return None
+    vertices, _ = worst_vertices(task, space, s)
+    planned = {c.name for c in robust.scenarios}
+    judged = [*task.cases, *robust.scenarios, *(c for c in vertices if c.name not in planned)]
+    verdict = scenario_task(task, judged).verdict(s.t, s.z)
+    return (found, verdict) if verdict.safe else None
