@@ -333,11 +333,15 @@ def robust_plan(task: InsertionTask, space: UncertaintySet, baseline: Baseline |
         other = yardstick_strategy(task, robust, plan.planned, paper, name)
         say(f"the yardstick {label} is faster ({other.cycle_s * 1e3:.2f} ms): the set "
             "against it")
-        judged = safe_over_the_set(task, robust, other, samples)
-        if judged is not None:
-            s, (search, verdict) = other, judged
+        found, judged = safe_over_the_set(task, robust, other, samples)
+        if judged is not None and judged.safe:
+            s, search, verdict = other, found, judged
             basis = (f"{label}: faster than the exchange's plan "
                      f"({robust.strategy.cycle_s * 1e3:.2f} ms) and safe over the set")
+        else:
+            why = (f"{judged.status} by the exact rule: {judged.reason}" if judged is not None
+                   else f"the search finds {found.worst_ratio:.3f} of the allowable")
+            say(f"  not safe over the set ({why}): the exchange's plan stands")
     planned = s
     if plan.servo_hz is not None:
         s = resample(task, s, plan.servo_hz)
@@ -348,7 +352,8 @@ def robust_plan(task: InsertionTask, space: UncertaintySet, baseline: Baseline |
     dt = 1.0 / plan.servo_hz if plan.servo_hz else 1e-4
     t, z = whole_motion(task, s, dt)
     paper_stick = robust.yardsticks.get("paper_made_safe", {})
-    yardstick = None if "cycle_s" not in paper_stick else (
+    # compared only with a yardstick the exact rule found safe at those points
+    yardstick = None if not paper_stick.get("safe_at_the_points") else (
         "the paper's strategy made safe at the same points", paper_stick["cycle_s"])
     handed = Recommendation(s, verdict, robust.optimum, plan.paper_safe, plan.cap, t, z,
                             plan.servo_hz, basis, search.summary(), plan.parts,

@@ -590,17 +590,17 @@ def yardstick_strategy(task: InsertionTask, robust: RobustPlan, nominal: Strateg
 
 
 def safe_over_the_set(task: InsertionTask, robust: RobustPlan, s: Strategy, samples: int
-                      ) -> tuple[ContactSearch, Verdict] | None:
+                      ) -> tuple[ContactSearch, Verdict | None]:
     """The judgement the exchange's plan passed, for another plan: the full search of the set
-    finds nothing over the allowable, and the exact rule finds it safe on the task's cases,
-    the exchange's scenarios and each case's worst vertex. The search and verdict, or None."""
+    (which must find nothing over the allowable), then the exact rule on the task's cases, the
+    exchange's scenarios and each case's worst vertex (None where the search found a point
+    over: not judged)."""
     space = robust.space
     found = search_contact(ContactChecker(task, space, s), space, s.name, samples,
                            evaluations=CLIMB_EVALUATIONS + 5 * len(space.numbers))
     if not found.safe:
-        return None
+        return found, None
     vertices, _ = worst_vertices(task, space, s)
     planned = {c.name for c in robust.scenarios}
     judged = [*task.cases, *robust.scenarios, *(c for c in vertices if c.name not in planned)]
-    verdict = scenario_task(task, judged).verdict(s.t, s.z)
-    return (found, verdict) if verdict.safe else None
+    return found, scenario_task(task, judged).verdict(s.t, s.z)
