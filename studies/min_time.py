@@ -102,8 +102,9 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
                              "the nominal values, without searching the uncertainty set (by "
                              "default the plan handed out is safe over the set: the "
                              "misalignment box and every range the task and robot files state, "
-                             "searched by 256 Sobol points over every dimension and local "
-                             "climbs, and where the plan of the task's cases overloads a point "
+                             "searched by 256 Sobol points over every dimension, local "
+                             "climbs and each case's worst vertex of the ranges, and where the "
+                             "plan of the task's cases overloads a point "
                              "of it, the robust optimum: the contact-consistent optimum over "
                              "scenarios of the set, by an exchange; summary.yaml's "
                              "`recommended.robustness` and `.exchange`)")
