@@ -29,7 +29,6 @@ from ocp.contact_plan.contact_optimum import ContactOptimum, contact_optimum
 from ocp.contact_plan.insertion import InsertionTask
 from ocp.contact_plan.moves import approach_profile, approach_time
 from ocp.contact_plan.robust import (
-    CLIMB_EVALUATIONS,
     RobustPlan,
     binding_corners,
     robust_optimum,
@@ -40,9 +39,7 @@ from ocp.contact_plan.robust import (
     yardsticks,
 )
 from ocp.contact_plan.robustness import (
-    ContactChecker,
     ContactSearch,
-    search_contact,
 )
 from ocp.contact_plan.safety import Verdict
 from ocp.contact_plan.strategies import (
@@ -308,10 +305,8 @@ def robust_plan(task: InsertionTask, space: UncertaintySet, baseline: Baseline |
     if probe is None or verdict_free_peak(probe, plan.planned) <= 1.0:
         say(f"the uncertainty set against the plan of the task's cases: {samples} samples "
             f"over {space.dims} dimensions and climbs")
-        found = search_contact(ContactChecker(task, space, plan.strategy), space,
-                               plan.strategy.name, samples,
-                               evaluations=CLIMB_EVALUATIONS + 5 * len(space.numbers))
-        if found.safe:
+        found, judged = safe_over_the_set(task, space, plan.strategy, samples)
+        if judged is not None and judged.safe:
             return replace(plan, box=found.summary()), found, None
     robust = robust_optimum(task, space, plan.planned, say, samples=samples)
     say("the yardsticks (the nominal plan played slower, the paper's strategy capped, at the "
@@ -333,7 +328,7 @@ def robust_plan(task: InsertionTask, space: UncertaintySet, baseline: Baseline |
         other = yardstick_strategy(task, robust, plan.planned, paper, name)
         say(f"the yardstick {label} is faster ({other.cycle_s * 1e3:.2f} ms): the set "
             "against it")
-        found, judged = safe_over_the_set(task, robust, other, samples)
+        found, judged = safe_over_the_set(task, space, other, samples, robust.scenarios)
         if judged is not None and judged.safe:
             s, search, verdict = other, found, judged
             basis = (f"{label}: faster than the exchange's plan "

@@ -589,18 +589,17 @@ def yardstick_strategy(task: InsertionTask, robust: RobustPlan, nominal: Strateg
     return capped_speeds(deep, profile, H)(entry["cap_m_s"])
 
 
-def safe_over_the_set(task: InsertionTask, robust: RobustPlan, s: Strategy, samples: int
-                      ) -> tuple[ContactSearch, Verdict | None]:
-    """The judgement the exchange's plan passed, for another plan: the full search of the set
-    (which must find nothing over the allowable), then the exact rule on the task's cases, the
-    exchange's scenarios and each case's worst vertex (None where the search found a point
-    over: not judged)."""
-    space = robust.space
+def safe_over_the_set(task: InsertionTask, space: UncertaintySet, s: Strategy, samples: int,
+                      scenarios: list[Case] = ()) -> tuple[ContactSearch, Verdict | None]:
+    """The judgement a plan handed out over the set passes: the full search of the set (which
+    must find nothing over the allowable), then the exact rule on the task's cases, the given
+    scenarios and each case's worst vertex (None where the search found a point over: not
+    judged)."""
     found = search_contact(ContactChecker(task, space, s), space, s.name, samples,
                            evaluations=CLIMB_EVALUATIONS + 5 * len(space.numbers))
     if not found.safe:
         return found, None
     vertices, _ = worst_vertices(task, space, s)
-    planned = {c.name for c in robust.scenarios}
-    judged = [*task.cases, *robust.scenarios, *(c for c in vertices if c.name not in planned)]
+    planned = {c.name for c in scenarios}
+    judged = [*task.cases, *scenarios, *(c for c in vertices if c.name not in planned)]
     return found, scenario_task(task, judged).verdict(s.t, s.z)
